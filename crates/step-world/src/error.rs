@@ -1,0 +1,80 @@
+//! The world layer's one error type.
+
+use thiserror::Error;
+
+use crate::block::BlockId;
+
+/// Everything that can go wrong reading or checking world data. Each variant carries the
+/// offending text or names the block, task or line, so the message is enough to act on.
+#[derive(Debug, Error)]
+pub enum WorldError {
+    /// A block number outside 1..=5.
+    #[error("`{text}` is not a block: blocks are numbered 1 to 5")]
+    BadBlock {
+        /// The offending text.
+        text: String,
+    },
+    /// An attribute value that is not one of its allowed texts.
+    #[error("`{text}` is not a valid {attribute}")]
+    BadAttribute {
+        /// Which attribute.
+        attribute: &'static str,
+        /// The offending text.
+        text: String,
+    },
+    /// Text that is not one of the nine arm actions.
+    #[error(
+        "`{text}` is not an arm action (expected Pick/Stand/Lie/Side-lie/Stand-on-block/\
+         Lie-on-block/Side-lie-on-block block N, Idle or Withdraw)"
+    )]
+    BadAction {
+        /// The offending text.
+        text: String,
+    },
+    /// Text that is not a step.
+    #[error("`{text}` is not a step (expected `Left: <action> | Right: <action>`)")]
+    BadStep {
+        /// The offending text.
+        text: String,
+    },
+    /// An error on a given line of a text file.
+    #[error("line {line}: {source}")]
+    AtLine {
+        /// One-based line number.
+        line: usize,
+        /// What was wrong there.
+        source: Box<WorldError>,
+    },
+    /// A JSON state that does not parse.
+    #[error("bad state JSON: {message}")]
+    BadStateJson {
+        /// The parser's message, naming the block and field.
+        message: String,
+    },
+    /// A state that cannot physically exist.
+    #[error("illegal state: block {block} {reason}")]
+    IllegalState {
+        /// The block at fault.
+        block: BlockId,
+        /// Why.
+        reason: String,
+    },
+    /// A task name that is not one of the scenario's tasks.
+    #[error("unknown task `{name}` (known: {known})")]
+    UnknownTask {
+        /// The offending name.
+        name: String,
+        /// The known names, comma-separated.
+        known: String,
+    },
+    /// A task file that fails its checks.
+    #[error("task file {path}: {task}: {reason}")]
+    BadTaskFile {
+        /// The file.
+        path: String,
+        /// The task at fault (or `-` for the file as a whole).
+        task: String,
+        /// What is wrong, naming the block where there is one.
+        reason: String,
+    },
+}
