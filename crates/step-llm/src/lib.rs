@@ -1,1 +1,76 @@
-//! placeholder
+//! The model layer of STEP: everything between a pipeline stage and a language model.
+//!
+//! A stage builds a [`ChatRequest`] — messages made of text and PNG parts, how many
+//! samples it wants (`n`), sampling options, an optional strict JSON schema, a `stage`
+//! label, and, for simulated models only, the stage's typed inputs as an in-memory
+//! `payload` that is never sent, serialised or hashed. Any [`ChatModel`] answers it with
+//! `n` [`Choice`]s: a real endpoint through the one [`OpenAiClient`] (whose dialect
+//! differences are [`Quirks`] flags read from a profile in `step.toml`), a simulated
+//! model from a higher layer, or the [`ScriptedModel`] fake.
+//!
+//! Models compose as decorators. [`CachedModel`] puts any model behind an SQLite
+//! [`ResponseCache`] keyed by [`request_hash`] — the model, the endpoint and the exact
+//! body it would send, never credentials or payload — so reruns pay nothing twice.
+//! [`ModelRunner`] is what the pipeline calls: it sends the request, picks one sample by
+//! a [`Selection`] rule (the paper keeps the highest total log-probability; endpoints
+//! without logprobs fall back to majority vote, and the [`SelectionReason`] says so) and
+//! pushes a [`CallRecord`] — stage, hash, latency, retries, tokens, cache hit, choice —
+//! into a [`Recorder`]. [`summarise`] turns records into calls, tokens, cost and the
+//! critical-path time of concurrent calls; [`insert_calls`] stores them in a results
+//! database.
+//!
+//! Transient failures (429, 5xx, timeouts, dropped connections) are retried with
+//! jittered exponential backoff, honouring `Retry-After`, bounded by attempts and by total
+//! time; everything else is an [`LlmError`] carrying the endpoint, status, attempt count
+//! and, for unparseable bodies, the raw text. API keys come only from the environment or
+//! the configuration file, live in an [`ApiKey`] that never prints, and are scrubbed from
+//! any text an error keeps.
+//!
+//! [`fake_server`] is a scripted OpenAI-compatible HTTP server for tests and benchmarks
+//! of this and higher layers; [`ping()`] probes a real endpoint.
+
+mod cache;
+mod config;
+mod error;
+pub mod fake_server;
+mod limits;
+mod model;
+mod openai;
+mod ping;
+mod record;
+mod runner;
+mod secret;
+mod select;
+mod types;
+
+pub use cache::{CacheMode, CachedModel, ResponseCache};
+pub use config::{
+    BUILTIN_CONFIG, ClientSettings, OPENAI_DEFAULT_BASE_URL, Price, PriceTable, Profile, Quirks,
+    ResolvedProfile, StepConfig, TokenParam, process_env,
+};
+pub use error::LlmError;
+pub use limits::WindowLimiter;
+pub use model::{ChatModel, ScriptedModel, canonical_json, request_hash};
+pub use openai::OpenAiClient;
+pub use ping::{PingReport, Probe, ping, ping_blocking, tiny_png};
+pub use record::{CallRecord, CallSummary, Recorder, create_calls_table, insert_calls, summarise};
+pub use runner::{Completion, ModelRunner};
+pub use secret::ApiKey;
+pub use select::{Selected, Selection, SelectionReason, trimmed};
+pub use types::{
+    Capabilities, ChatRequest, ChatResponse, Choice, JsonSchema, Message, ModelId, Part, Payload,
+    Role, Usage,
+};
+
+pub use async_trait::async_trait;
+
+/// Installs the rustls crypto provider reqwest uses (aws-lc) as the process default,
+/// once. Harmless if another provider is already installed. Every entry point that
+/// builds an HTTP client calls it; tests and binaries may call it too.
+pub fn install_crypto_provider() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // Err means a provider is already installed: fine.
+        let _ = rustls::crypto::aws_lc_rs::default_provider().install_default();
+    });
+}

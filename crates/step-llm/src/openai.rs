@@ -1,0 +1,702 @@
+//! One client for every OpenAI-compatible chat-completions endpoint.
+//!
+//! Dialects differ by [`Quirks`] flags, not by copies of the client. The wire types are
+//! our own and lenient: local servers omit `id`, `created`, `usage` or `logprobs`, and
+//! use finish reasons outside OpenAI's five; all of that parses. Transient failures (429,
+//! 5xx, timeouts, dropped connections) are retried with exponential backoff and jitter,
+//! honouring `Retry-After`, bounded by both an attempt count and a total time budget.
+//! A 2xx body that is not the expected JSON is *not* retried: it is returned as
+//! [`LlmError::Parse`] with the raw body.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use async_trait::async_trait;
+use serde::Deserialize;
+use serde_json::{Value, json};
+use tokio::sync::Semaphore;
+use tokio::time::Instant;
+
+use crate::config::{ClientSettings, Quirks, ResolvedProfile, StepConfig, TokenParam};
+use crate::error::LlmError;
+use crate::limits::WindowLimiter;
+use crate::model::ChatModel;
+use crate::secret::{ApiKey, redact};
+use crate::types::{Capabilities, ChatRequest, ChatResponse, Choice, ModelId, Part, Role, Usage};
+
+const MAX_BODY_IN_ERROR: usize = 2000;
+
+/// An OpenAI-compatible chat client. Cheap to clone (shared connection pool and limits).
+#[derive(Clone)]
+pub struct OpenAiClient {
+    inner: Arc<Inner>,
+    quirks: Quirks,
+}
+
+struct Inner {
+    http: reqwest::Client,
+    model: String,
+    base_url: String,
+    endpoint: String,
+    api_key: Option<ApiKey>,
+    reasoning_effort: Option<String>,
+    extra_body: std::collections::BTreeMap<String, Value>,
+    settings: ClientSettings,
+    semaphore: Semaphore,
+    rpm: Option<WindowLimiter>,
+    tpm: Option<WindowLimiter>,
+}
+
+impl std::fmt::Debug for OpenAiClient {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OpenAiClient")
+            .field("model", &self.inner.model)
+            .field("endpoint", &self.inner.endpoint)
+            .field("api_key", &self.inner.api_key)
+            .field("quirks", &self.quirks)
+            .finish()
+    }
+}
+
+/// What went wrong in one HTTP attempt.
+enum AttemptError {
+    Status {
+        status: u16,
+        body: String,
+        retry_after: Option<Duration>,
+    },
+    Timeout,
+    Connection(String),
+    Parse {
+        message: String,
+        raw: String,
+    },
+}
+
+impl AttemptError {
+    fn retryable(&self) -> bool {
+        match self {
+            Self::Status { status, .. } => *status == 408 || *status == 429 || *status >= 500,
+            Self::Timeout | Self::Connection(_) => true,
+            Self::Parse { .. } => false,
+        }
+    }
+}
+
+impl OpenAiClient {
+    /// A client for a resolved profile.
+    pub fn new(profile: ResolvedProfile) -> Result<Self, LlmError> {
+        crate::install_crypto_provider();
+        let settings = profile.client.clone();
+        let http = reqwest::Client::builder()
+            .connect_timeout(settings.timeout().min(Duration::from_secs(30)))
+            .build()
+            .map_err(|e| LlmError::NotConfigured {
+                what: format!("cannot build the HTTP client: {e}"),
+            })?;
+        let endpoint = display_endpoint(&profile.base_url);
+        Ok(Self {
+            quirks: profile.quirks.clone(),
+            inner: Arc::new(Inner {
+                http,
+                model: profile.model,
+                base_url: profile.base_url,
+                endpoint,
+                api_key: profile.api_key,
+                reasoning_effort: profile.reasoning_effort,
+                extra_body: profile.extra_body,
+                semaphore: Semaphore::new(settings.max_concurrency.max(1)),
+                rpm: settings
+                    .requests_per_minute
+                    .map(|r| WindowLimiter::per_minute(u64::from(r))),
+                tpm: settings.tokens_per_minute.map(WindowLimiter::per_minute),
+                settings,
+            }),
+        })
+    }
+
+    /// A client for profile `name` (or the default) of `config`, reading keys and
+    /// `OPENAI_BASE_URL` through `env`.
+    pub fn from_config(
+        config: &StepConfig,
+        name: Option<&str>,
+        env: &dyn Fn(&str) -> Option<String>,
+    ) -> Result<Self, LlmError> {
+        Self::new(config.resolve(name, env)?)
+    }
+
+    /// A client for profile `name` of the discovered `step.toml` (see
+    /// [`StepConfig::discover`]), reading the process environment.
+    pub fn from_profile(name: Option<&str>) -> Result<Self, LlmError> {
+        let cfg = StepConfig::discover(None)?;
+        Self::from_config(&cfg, name, &crate::config::process_env)
+    }
+
+    /// The same client (sharing pool and limits) with other dialect flags.
+    pub fn with_quirks(&self, quirks: Quirks) -> Self {
+        Self {
+            inner: self.inner.clone(),
+            quirks,
+        }
+    }
+
+    /// The dialect flags in use.
+    pub fn quirks(&self) -> &Quirks {
+        &self.quirks
+    }
+
+    /// The endpoint, without credentials.
+    pub fn endpoint(&self) -> &str {
+        &self.inner.endpoint
+    }
+
+    /// The exact JSON body sent for `req` asking for `n` choices.
+    pub fn build_body(&self, req: &ChatRequest, n: u32) -> Result<Value, LlmError> {
+        let q = &self.quirks;
+        if req.has_image() && !q.supports_images {
+            return Err(LlmError::Unsupported {
+                model: self.inner.model.clone(),
+                what: "image inputs (supports_images = false)".into(),
+            });
+        }
+        let messages: Vec<Value> = req.messages.iter().map(wire_message).collect();
+        let mut body = serde_json::Map::new();
+        body.insert("model".into(), json!(self.inner.model));
+        body.insert("messages".into(), Value::Array(messages));
+        if n > 1 {
+            body.insert("n".into(), json!(n));
+        }
+        if q.supports_temperature
+            && let Some(t) = req.temperature
+        {
+            // f32 → f64 through its decimal form, so 0.7 is sent as 0.7.
+            let t: f64 = t.to_string().parse().unwrap_or(f64::from(t));
+            body.insert("temperature".into(), json!(t));
+        }
+        if let Some(m) = req.max_tokens {
+            let key = match q.token_param {
+                TokenParam::MaxTokens => "max_tokens",
+                TokenParam::MaxCompletionTokens => "max_completion_tokens",
+            };
+            body.insert(key.into(), json!(m));
+        }
+        if req.logprobs && q.supports_logprobs {
+            body.insert("logprobs".into(), json!(true));
+        }
+        if q.supports_json_schema
+            && let Some(s) = &req.json_schema
+        {
+            body.insert(
+                "response_format".into(),
+                json!({
+                    "type": "json_schema",
+                    "json_schema": {"name": s.name, "schema": s.schema, "strict": s.strict}
+                }),
+            );
+        }
+        if let Some(e) = &self.inner.reasoning_effort {
+            body.insert("reasoning_effort".into(), json!(e));
+        }
+        for (k, v) in &self.inner.extra_body {
+            body.insert(k.clone(), v.clone());
+        }
+        Ok(Value::Object(body))
+    }
+
+    fn estimate_tokens(req: &ChatRequest, n: u32) -> u64 {
+        let mut chars = 0usize;
+        let mut images = 0u64;
+        for m in &req.messages {
+            for p in &m.parts {
+                match p {
+                    Part::Text { text } => chars += text.len(),
+                    Part::Image { .. } => images += 1,
+                }
+            }
+        }
+        (chars as u64) / 4
+            + images * 800
+            + u64::from(req.max_tokens.unwrap_or(256)) * u64::from(n.max(1))
+    }
+
+    /// Sends `req` as exactly one request body (with retries), without emulating `n` or
+    /// topping up missing choices: what the server returns is what you get.
+    pub async fn send_raw(&self, req: &ChatRequest) -> Result<ChatResponse, LlmError> {
+        let n = req.n.max(1);
+        let body = self.build_body(req, n)?;
+        self.send(&body, Self::estimate_tokens(req, n)).await
+    }
+
+    /// Sends one body with retries; returns the parsed response (attempts filled in).
+    async fn send(&self, body: &Value, est_tokens: u64) -> Result<ChatResponse, LlmError> {
+        let inner = &self.inner;
+        let s = &inner.settings;
+        let started = Instant::now();
+        let deadline = started + s.max_total();
+        let max_attempts = s.max_attempts.max(1);
+        let bytes = serde_json::to_vec(body).map_err(|e| LlmError::Serialize {
+            message: e.to_string(),
+        })?;
+        let mut attempt: u32 = 0;
+        loop {
+            attempt += 1;
+            if let Some(l) = &inner.rpm {
+                l.acquire(1).await;
+            }
+            if let Some(l) = &inner.tpm {
+                l.acquire(est_tokens).await;
+            }
+            let outcome = {
+                let _permit =
+                    inner
+                        .semaphore
+                        .acquire()
+                        .await
+                        .map_err(|_| LlmError::NotConfigured {
+                            what: "client closed".into(),
+                        })?;
+                let remaining = deadline.saturating_duration_since(Instant::now());
+                let timeout = s.timeout().min(remaining);
+                match tokio::time::timeout(timeout, self.send_once(bytes.clone())).await {
+                    Ok(r) => r,
+                    Err(_) => Err(AttemptError::Timeout),
+                }
+            };
+            let err = match outcome {
+                Ok(mut resp) => {
+                    resp.attempts = attempt;
+                    return Ok(resp);
+                }
+                Err(e) => e,
+            };
+            if !err.retryable() || attempt >= max_attempts {
+                return Err(self.to_error(err, attempt, started));
+            }
+            let delay = match &err {
+                AttemptError::Status {
+                    retry_after: Some(d),
+                    ..
+                } => *d,
+                _ => backoff(s, attempt),
+            };
+            if Instant::now() + delay >= deadline {
+                let last = self.to_error(err, attempt, started).to_string();
+                return Err(LlmError::RetryBudgetExhausted {
+                    endpoint: inner.endpoint.clone(),
+                    attempts: attempt,
+                    elapsed_ms: millis(started.elapsed()),
+                    last_error: last,
+                });
+            }
+            tracing::debug!(
+                endpoint = %inner.endpoint,
+                attempt,
+                delay_ms = millis(delay),
+                "retrying model request"
+            );
+            tokio::time::sleep(delay).await;
+        }
+    }
+
+    async fn send_once(&self, body: Vec<u8>) -> Result<ChatResponse, AttemptError> {
+        let inner = &self.inner;
+        let key = inner.api_key.as_ref();
+        let url = format!("{}/chat/completions", inner.base_url);
+        let mut rb = inner
+            .http
+            .post(url)
+            .header(reqwest::header::CONTENT_TYPE, "application/json")
+            .body(body);
+        if let Some(k) = key {
+            rb = rb.bearer_auth(k.expose());
+        }
+        let resp = rb.send().await.map_err(|e| classify(&e, key))?;
+        let status = resp.status().as_u16();
+        let retry_after = resp
+            .headers()
+            .get(reqwest::header::RETRY_AFTER)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.trim().parse::<f64>().ok())
+            .filter(|s| s.is_finite() && *s >= 0.0)
+            .map(Duration::from_secs_f64);
+        let text = resp.text().await.map_err(|e| classify(&e, key))?;
+        if !(200..300).contains(&status) {
+            return Err(AttemptError::Status {
+                status,
+                body: redact(&text, key, MAX_BODY_IN_ERROR),
+                retry_after,
+            });
+        }
+        parse_response(&text).map_err(|message| AttemptError::Parse {
+            message,
+            raw: redact(&text, key, MAX_BODY_IN_ERROR),
+        })
+    }
+
+    fn to_error(&self, err: AttemptError, attempts: u32, started: Instant) -> LlmError {
+        let endpoint = self.inner.endpoint.clone();
+        let key = self.inner.api_key.as_ref();
+        match err {
+            AttemptError::Status { status, body, .. } => LlmError::Http {
+                endpoint,
+                status,
+                attempts,
+                body,
+            },
+            AttemptError::Timeout => LlmError::Timeout {
+                endpoint,
+                attempts,
+                elapsed_ms: millis(started.elapsed()),
+            },
+            AttemptError::Connection(m) => LlmError::Connection {
+                endpoint,
+                attempts,
+                message: redact(&m, key, MAX_BODY_IN_ERROR),
+            },
+            AttemptError::Parse { message, raw } => LlmError::Parse {
+                endpoint,
+                attempts,
+                message: redact(&message, key, MAX_BODY_IN_ERROR),
+                raw,
+            },
+        }
+    }
+
+    /// `count` concurrent single-choice requests, merged in order.
+    async fn single_choice_requests(
+        &self,
+        req: &ChatRequest,
+        count: u32,
+    ) -> Result<ChatResponse, LlmError> {
+        let body = self.build_body(req, 1)?;
+        let est = Self::estimate_tokens(req, 1);
+        let futures = (0..count).map(|_| self.send(&body, est));
+        let results = futures_util::future::join_all(futures).await;
+        let mut merged = ChatResponse::from_choices(Vec::new());
+        for r in results {
+            let r = r?;
+            merged.choices.extend(r.choices.into_iter().take(1));
+            merged.usage += r.usage;
+            merged.attempts += r.attempts;
+        }
+        Ok(merged)
+    }
+}
+
+#[async_trait]
+impl ChatModel for OpenAiClient {
+    async fn chat(&self, req: &ChatRequest) -> Result<ChatResponse, LlmError> {
+        let n = req.n.max(1);
+        if n > 1 && !self.quirks.supports_n {
+            return self.single_choice_requests(req, n).await;
+        }
+        let body = self.build_body(req, n)?;
+        let mut resp = self.send(&body, Self::estimate_tokens(req, n)).await?;
+        let got = resp.choices.len() as u32;
+        if got < n {
+            // The server ignored `n`: top up with single-choice requests so the caller
+            // still gets the samples its selection rule needs.
+            tracing::warn!(
+                endpoint = %self.inner.endpoint,
+                asked = n,
+                got,
+                "endpoint returned fewer choices than n; topping up (consider supports_n = false)"
+            );
+            let extra = self.single_choice_requests(req, n - got).await?;
+            resp.choices.extend(extra.choices);
+            resp.usage += extra.usage;
+            resp.attempts += extra.attempts;
+        }
+        resp.choices.truncate(n as usize);
+        Ok(resp)
+    }
+
+    fn capabilities(&self) -> Capabilities {
+        Capabilities {
+            images: self.quirks.supports_images,
+            logprobs: self.quirks.supports_logprobs,
+            n: self.quirks.supports_n,
+            structured_output: self.quirks.supports_json_schema,
+        }
+    }
+
+    fn id(&self) -> ModelId {
+        ModelId::new(self.inner.model.clone(), self.inner.endpoint.clone())
+    }
+
+    fn request_body(&self, req: &ChatRequest) -> Result<Value, LlmError> {
+        self.build_body(req, req.n.max(1))
+    }
+}
+
+fn wire_message(m: &crate::types::Message) -> Value {
+    let role = match m.role {
+        Role::System => "system",
+        Role::User => "user",
+        Role::Assistant => "assistant",
+    };
+    let content = match m.parts.as_slice() {
+        [Part::Text { text }] => json!(text),
+        parts => Value::Array(
+            parts
+                .iter()
+                .map(|p| match p {
+                    Part::Text { text } => json!({"type": "text", "text": text}),
+                    Part::Image { .. } => json!({
+                        "type": "image_url",
+                        "image_url": {"url": p.data_url().unwrap_or_default()}
+                    }),
+                })
+                .collect(),
+        ),
+    };
+    json!({"role": role, "content": content})
+}
+
+fn classify(e: &reqwest::Error, key: Option<&ApiKey>) -> AttemptError {
+    if e.is_timeout() {
+        return AttemptError::Timeout;
+    }
+    // Include the source chain: reqwest's top-level text alone says little.
+    let mut msg = e.to_string();
+    let mut src = std::error::Error::source(e);
+    while let Some(s) = src {
+        msg.push_str(": ");
+        msg.push_str(&s.to_string());
+        src = s.source();
+    }
+    AttemptError::Connection(redact(&msg, key, MAX_BODY_IN_ERROR))
+}
+
+fn backoff(s: &ClientSettings, attempt: u32) -> Duration {
+    let base = s
+        .initial_backoff_ms
+        .saturating_mul(1u64 << attempt.saturating_sub(1).min(20))
+        .min(s.max_backoff_ms.max(s.initial_backoff_ms));
+    // Equal jitter: half fixed, half random, so concurrent callers spread out.
+    let half = base / 2;
+    let jitter = if half > 0 {
+        jitter_seed() % (half + 1)
+    } else {
+        0
+    };
+    Duration::from_millis(base - half + jitter)
+}
+
+/// A cheap, non-cryptographic random number for jitter: splitmix64 over the clock and a
+/// process-wide counter (no RNG dependency; spreading retries needs no more).
+fn jitter_seed() -> u64 {
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    let mut z = u64::from(nanos)
+        ^ COUNTER.fetch_add(0x9E37_79B9_7F4A_7C15, std::sync::atomic::Ordering::Relaxed);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+fn millis(d: Duration) -> u64 {
+    u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
+}
+
+fn display_endpoint(base: &str) -> String {
+    match reqwest::Url::parse(base) {
+        Ok(mut u) => {
+            let _ = u.set_username("");
+            let _ = u.set_password(None);
+            u.query_pairs_mut().clear();
+            u.set_query(None);
+            u.as_str().trim_end_matches('/').to_owned()
+        }
+        Err(_) => base.to_owned(),
+    }
+}
+
+// ---- lenient wire types ----
+
+#[derive(Deserialize)]
+struct WireResponse {
+    #[serde(default)]
+    choices: Option<Vec<WireChoice>>,
+    #[serde(default)]
+    usage: Option<WireUsage>,
+}
+
+#[derive(Deserialize)]
+struct WireChoice {
+    #[serde(default)]
+    index: Option<u64>,
+    #[serde(default)]
+    message: Option<WireMessage>,
+    /// Completions-style servers put the text here.
+    #[serde(default)]
+    text: Option<String>,
+    #[serde(default)]
+    finish_reason: Option<Value>,
+    #[serde(default)]
+    logprobs: Option<WireLogprobs>,
+}
+
+#[derive(Deserialize)]
+struct WireMessage {
+    #[serde(default)]
+    content: Option<Value>,
+    #[serde(default)]
+    refusal: Option<String>,
+}
+
+#[derive(Deserialize)]
+struct WireLogprobs {
+    #[serde(default)]
+    content: Option<Vec<WireToken>>,
+    /// Completions-style logprobs.
+    #[serde(default)]
+    token_logprobs: Option<Vec<Option<f64>>>,
+}
+
+#[derive(Deserialize)]
+struct WireToken {
+    #[serde(default)]
+    logprob: Option<f64>,
+}
+
+#[derive(Deserialize)]
+struct WireUsage {
+    #[serde(default)]
+    prompt_tokens: Option<u64>,
+    #[serde(default)]
+    completion_tokens: Option<u64>,
+}
+
+fn content_text(v: &Value) -> String {
+    match v {
+        Value::String(s) => s.clone(),
+        Value::Array(parts) => parts
+            .iter()
+            .filter_map(|p| p.get("text").and_then(Value::as_str))
+            .collect::<Vec<_>>()
+            .join(""),
+        Value::Null => String::new(),
+        other => other.to_string(),
+    }
+}
+
+/// Parses a chat-completions body leniently; the error is a human-readable reason.
+pub(crate) fn parse_response(text: &str) -> Result<ChatResponse, String> {
+    let wire: WireResponse = serde_json::from_str(text).map_err(|e| e.to_string())?;
+    let mut wire_choices = wire
+        .choices
+        .ok_or_else(|| "no `choices` field".to_owned())?;
+    if wire_choices.is_empty() {
+        return Err("empty `choices`".to_owned());
+    }
+    wire_choices.sort_by_key(|c| c.index.unwrap_or(u64::MAX));
+    let choices = wire_choices
+        .into_iter()
+        .map(|c| {
+            let text = c
+                .message
+                .as_ref()
+                .map(|m| {
+                    let t = m.content.as_ref().map(content_text).unwrap_or_default();
+                    if t.is_empty() {
+                        m.refusal.clone().unwrap_or_default()
+                    } else {
+                        t
+                    }
+                })
+                .or(c.text.clone())
+                .unwrap_or_default();
+            let logprobs = c.logprobs.and_then(|l| {
+                if let Some(content) = l.content {
+                    Some(content.iter().filter_map(|t| t.logprob).collect())
+                } else {
+                    l.token_logprobs
+                        .map(|v| v.into_iter().flatten().collect::<Vec<f64>>())
+                }
+            });
+            let finish_reason = c.finish_reason.and_then(|f| match f {
+                Value::String(s) => Some(s),
+                Value::Null => None,
+                other => Some(other.to_string()),
+            });
+            Choice {
+                text,
+                logprobs,
+                finish_reason,
+            }
+        })
+        .collect();
+    let usage = wire
+        .usage
+        .map(|u| Usage {
+            prompt_tokens: u.prompt_tokens.unwrap_or(0),
+            completion_tokens: u.completion_tokens.unwrap_or(0),
+        })
+        .unwrap_or_default();
+    Ok(ChatResponse {
+        choices,
+        usage,
+        attempts: 0,
+        cache_hit: false,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_minimal_local_server_body() {
+        let r =
+            parse_response(r#"{"choices":[{"message":{"content":"hi"},"finish_reason":"eos"}]}"#)
+                .unwrap();
+        assert_eq!(r.choices[0].text, "hi");
+        assert_eq!(r.choices[0].finish_reason.as_deref(), Some("eos"));
+        assert!(r.choices[0].logprobs.is_none());
+        assert_eq!(r.usage, Usage::default());
+    }
+
+    #[test]
+    fn parses_logprobs_and_orders_by_index() {
+        let body = r#"{"id":"x","choices":[
+            {"index":1,"message":{"role":"assistant","content":"b"},"logprobs":{"content":[{"token":"b","logprob":-2.0,"top_logprobs":[]}]}},
+            {"index":0,"message":{"role":"assistant","content":"a"},"logprobs":{"content":[{"token":"a","logprob":-0.5}]},"finish_reason":null}
+        ],"usage":{"prompt_tokens":10,"completion_tokens":2,"total_tokens":12}}"#;
+        let r = parse_response(body).unwrap();
+        assert_eq!(r.choices[0].text, "a");
+        assert_eq!(r.choices[0].logprobs, Some(vec![-0.5]));
+        assert_eq!(r.choices[1].logprobs, Some(vec![-2.0]));
+        assert_eq!(r.usage.prompt_tokens, 10);
+    }
+
+    #[test]
+    fn rejects_non_json_and_missing_choices() {
+        assert!(parse_response("<html>oops</html>").is_err());
+        assert!(parse_response(r#"{"error":{"message":"x"}}"#).is_err());
+    }
+
+    #[test]
+    fn backoff_grows_and_is_capped() {
+        let s = ClientSettings {
+            initial_backoff_ms: 100,
+            max_backoff_ms: 400,
+            ..ClientSettings::default()
+        };
+        let b1 = backoff(&s, 1).as_millis();
+        let b5 = backoff(&s, 5).as_millis();
+        assert!((50..=100).contains(&b1), "{b1}");
+        assert!((200..=400).contains(&b5), "{b5}");
+    }
+
+    #[test]
+    fn endpoint_display_drops_credentials() {
+        assert_eq!(
+            display_endpoint("http://user:pw@127.0.0.1:8000/v1/?key=abc"),
+            "http://127.0.0.1:8000/v1"
+        );
+    }
+}
