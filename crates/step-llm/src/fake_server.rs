@@ -131,6 +131,17 @@ struct Shared {
     behaviour: Mutex<Behaviour>,
     log: Mutex<Vec<ReceivedRequest>>,
     count: AtomicUsize,
+    in_flight: AtomicUsize,
+    max_in_flight: AtomicUsize,
+}
+
+/// Decrements the in-flight gauge however the handler ends (the client may hang up).
+struct InFlight<'a>(&'a AtomicUsize);
+
+impl Drop for InFlight<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+    }
 }
 
 /// A running fake server; stops when dropped.
@@ -172,6 +183,8 @@ impl FakeServer {
             behaviour: Mutex::new(Behaviour::default()),
             log: Mutex::new(Vec::new()),
             count: AtomicUsize::new(0),
+            in_flight: AtomicUsize::new(0),
+            max_in_flight: AtomicUsize::new(0),
         });
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
         let addr = listener.local_addr()?;
@@ -247,6 +260,11 @@ impl FakeServer {
         self.shared.count.load(Ordering::SeqCst)
     }
 
+    /// The most requests that were being handled at the same time.
+    pub fn max_in_flight(&self) -> usize {
+        self.shared.max_in_flight.load(Ordering::SeqCst)
+    }
+
     /// The received requests, in arrival order.
     pub fn requests(&self) -> Vec<ReceivedRequest> {
         self.shared
@@ -294,6 +312,9 @@ async fn handle(
         });
     }
     shared.count.fetch_add(1, Ordering::SeqCst);
+    let now = shared.in_flight.fetch_add(1, Ordering::SeqCst) + 1;
+    shared.max_in_flight.fetch_max(now, Ordering::SeqCst);
+    let _guard = InFlight(&shared.in_flight);
     let behaviour = shared
         .behaviour
         .lock()
