@@ -87,6 +87,11 @@ impl Recorder {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
+
+    /// [`summarise`] over the records so far.
+    pub fn summary(&self, prices: &PriceTable) -> CallSummary {
+        summarise(&self.snapshot(), prices)
+    }
 }
 
 /// Totals over a set of calls.

@@ -97,3 +97,19 @@ fn records_serialise_to_json() {
     assert!(rec.selection.as_ref().unwrap().is_fallback());
     assert_eq!(serde_json::to_value(&rec).unwrap(), json);
 }
+
+#[test]
+fn runner_futures_are_send_so_stages_can_be_spawned() {
+    fn assert_send<T: Send>(_: &T) {}
+    let runner = ModelRunner::new(
+        Arc::new(step_llm::ScriptedModel::new()),
+        Recorder::new(),
+        Selection::First,
+    );
+    let req = ChatRequest::new("s", vec![]);
+    let fut = runner.run(&req);
+    assert_send(&fut);
+    let norm = |t: &str| Some(t.to_owned());
+    let fut2 = runner.run_with(&req, &norm);
+    assert_send(&fut2);
+}
