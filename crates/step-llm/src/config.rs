@@ -382,6 +382,9 @@ mod tests {
         assert!(!format!("{r:?}").contains("sk-x"));
         let local = cfg.resolve(Some("ollama-local"), &env_of(&[])).unwrap();
         assert!(local.api_key.is_none());
+        assert!(!local.quirks.supports_n);
+        assert_eq!(local.client.max_concurrency, 2, "per-profile client table");
+        assert_eq!(r.client, cfg.client, "global client table");
         assert!(cfg.resolve(Some("nope"), &env_of(&[])).is_err());
     }
 

@@ -312,13 +312,7 @@ impl OpenAiClient {
         }
         let resp = rb.send().await.map_err(|e| classify(&e, key))?;
         let status = resp.status().as_u16();
-        let retry_after = resp
-            .headers()
-            .get(reqwest::header::RETRY_AFTER)
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.trim().parse::<f64>().ok())
-            .filter(|s| s.is_finite() && *s >= 0.0)
-            .map(Duration::from_secs_f64);
+        let retry_after = retry_after(resp.headers());
         let text = resp.text().await.map_err(|e| classify(&e, key))?;
         if !(200..300).contains(&status) {
             return Err(AttemptError::Status {
@@ -466,6 +460,21 @@ fn classify(e: &reqwest::Error, key: Option<&ApiKey>) -> AttemptError {
         src = s.source();
     }
     AttemptError::Connection(redact(&msg, key, MAX_BODY_IN_ERROR))
+}
+
+/// The server's requested wait: OpenAI's `retry-after-ms` if present, else `Retry-After`
+/// in (possibly fractional) seconds. An HTTP-date `Retry-After` is ignored (backoff applies).
+fn retry_after(headers: &reqwest::header::HeaderMap) -> Option<Duration> {
+    let number = |name: &str| {
+        headers
+            .get(name)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.trim().parse::<f64>().ok())
+            .filter(|x| x.is_finite() && *x >= 0.0)
+    };
+    number("retry-after-ms")
+        .map(|ms| Duration::from_secs_f64(ms / 1000.0))
+        .or_else(|| number("retry-after").map(Duration::from_secs_f64))
 }
 
 fn backoff(s: &ClientSettings, attempt: u32) -> Duration {
@@ -690,6 +699,21 @@ mod tests {
         let b5 = backoff(&s, 5).as_millis();
         assert!((50..=100).contains(&b1), "{b1}");
         assert!((200..=400).contains(&b5), "{b5}");
+    }
+
+    #[test]
+    fn retry_after_prefers_milliseconds_header() {
+        let mut h = reqwest::header::HeaderMap::new();
+        h.insert("retry-after", "2".parse().unwrap());
+        assert_eq!(retry_after(&h), Some(Duration::from_secs(2)));
+        h.insert("retry-after-ms", "150".parse().unwrap());
+        assert_eq!(retry_after(&h), Some(Duration::from_millis(150)));
+        let mut d = reqwest::header::HeaderMap::new();
+        d.insert(
+            "retry-after",
+            "Wed, 21 Oct 2015 07:28:00 GMT".parse().unwrap(),
+        );
+        assert_eq!(retry_after(&d), None);
     }
 
     #[test]
