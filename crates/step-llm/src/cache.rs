@@ -32,6 +32,22 @@ pub enum CacheMode {
     Refresh,
 }
 
+impl std::str::FromStr for CacheMode {
+    type Err = String;
+
+    /// `normal`, `no_cache` / `no-cache` / `off`, `refresh`.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim().to_ascii_lowercase().replace('-', "_").as_str() {
+            "normal" | "on" => Ok(Self::Normal),
+            "no_cache" | "off" => Ok(Self::NoCache),
+            "refresh" => Ok(Self::Refresh),
+            other => Err(format!(
+                "unknown cache mode {other:?} (expected normal, no_cache or refresh)"
+            )),
+        }
+    }
+}
+
 /// A SQLite response cache. Cheap to clone; one mutex-guarded connection per handle,
 /// queries run on the blocking pool.
 #[derive(Clone)]

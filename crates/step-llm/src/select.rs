@@ -27,6 +27,50 @@ pub enum Selection {
     First,
 }
 
+impl Selection {
+    /// All rules, for help texts.
+    pub const ALL: [Selection; 4] = [
+        Selection::MaxLogprob,
+        Selection::MeanLogprob,
+        Selection::MajorityVote,
+        Selection::First,
+    ];
+
+    /// The rule's name (`max_logprob`, `mean_logprob`, `majority_vote`, `first`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Selection::MaxLogprob => "max_logprob",
+            Selection::MeanLogprob => "mean_logprob",
+            Selection::MajorityVote => "majority_vote",
+            Selection::First => "first",
+        }
+    }
+}
+
+impl std::fmt::Display for Selection {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Selection {
+    type Err = String;
+
+    /// Accepts the names with `_` or `-`.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let norm = s.trim().to_ascii_lowercase().replace('-', "_");
+        Selection::ALL
+            .into_iter()
+            .find(|r| r.name() == norm)
+            .ok_or_else(|| {
+                format!(
+                    "unknown selection rule {s:?} (expected one of: {})",
+                    Selection::ALL.map(|r| r.name()).join(", ")
+                )
+            })
+    }
+}
+
 /// Why a sample was chosen.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "rule", rename_all = "snake_case")]
@@ -235,6 +279,18 @@ mod tests {
                 fallback_from: None
             }
         ));
+    }
+
+    #[test]
+    fn names_round_trip() {
+        for r in Selection::ALL {
+            assert_eq!(r.to_string().parse::<Selection>().unwrap(), r);
+        }
+        assert_eq!(
+            "max-logprob".parse::<Selection>().unwrap(),
+            Selection::MaxLogprob
+        );
+        assert!("best".parse::<Selection>().is_err());
     }
 
     #[test]

@@ -172,3 +172,11 @@ async fn completed_calls_survive_without_a_clean_shutdown() {
         .unwrap();
     assert_eq!(n, 2);
 }
+
+#[test]
+fn cache_modes_parse_from_cli_words() {
+    assert_eq!("no-cache".parse::<CacheMode>().unwrap(), CacheMode::NoCache);
+    assert_eq!("refresh".parse::<CacheMode>().unwrap(), CacheMode::Refresh);
+    assert_eq!("normal".parse::<CacheMode>().unwrap(), CacheMode::Normal);
+    assert!("sometimes".parse::<CacheMode>().is_err());
+}
