@@ -12,7 +12,7 @@ pub const TEST_KEY: &str = "sk-test-SECRET-0123456789abcdef";
 /// Short timeouts and backoffs so fault tests stay fast.
 pub fn fast_settings() -> ClientSettings {
     ClientSettings {
-        timeout_ms: 300,
+        timeout_ms: 500,
         max_attempts: 4,
         max_total_ms: 5_000,
         initial_backoff_ms: 20,
