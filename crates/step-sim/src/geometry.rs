@@ -807,27 +807,6 @@ fn arrange_rows(
         let bb = bbox(g.iter().filter_map(|&i| poses.get(i)));
         (bb, bb.2 - bb.0, bb.3 - bb.1)
     };
-    // Structures: one row.
-    let total: f32 = structures
-        .iter()
-        .map(|g| width_of(poses, g).1 + GROUP_GAP)
-        .sum::<f32>()
-        - GROUP_GAP;
-    if total > 2.0 * X_LIMIT {
-        return false;
-    }
-    let mut x = -total / 2.0;
-    for g in structures {
-        let (bb, w, h) = width_of(poses, g);
-        let cy = 1.0f32.clamp(-1.2 + h / 2.0, Y_LIMIT - h / 2.0);
-        let (dx, dy) = (x - bb.0, cy - h / 2.0 - bb.1);
-        for &i in g {
-            if let Some(p) = poses.get_mut(i) {
-                translate(p, dx, dy);
-            }
-        }
-        x += w + GROUP_GAP;
-    }
     // Loose blocks: rows from the front edge.
     let mut rows: Vec<Vec<&Vec<usize>>> = vec![Vec::new()];
     let mut row_w = 0.0f32;
@@ -862,6 +841,27 @@ fn arrange_rows(
             x += w + GROUP_GAP;
         }
         y0 += height + GROUP_GAP;
+    }
+    // Structures: one row behind the loose blocks, as near the camera as they allow.
+    let total: f32 = structures
+        .iter()
+        .map(|g| width_of(poses, g).1 + GROUP_GAP)
+        .sum::<f32>()
+        - GROUP_GAP;
+    if total > 2.0 * X_LIMIT {
+        return false;
+    }
+    let mut x = -total / 2.0;
+    for g in structures {
+        let (bb, w, h) = width_of(poses, g);
+        let cy = (y0 + h / 2.0).max(-0.3).min(Y_LIMIT - h / 2.0);
+        let (dx, dy) = (x - bb.0, cy - h / 2.0 - bb.1);
+        for &i in g {
+            if let Some(p) = poses.get_mut(i) {
+                translate(p, dx, dy);
+            }
+        }
+        x += w + GROUP_GAP;
     }
     let all: Vec<&Vec<usize>> = structures.iter().chain(loose).collect();
     all.iter().enumerate().all(|(k, g)| {

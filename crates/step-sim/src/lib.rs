@@ -1,4 +1,3 @@
 //! placeholder
-pub mod operators;
 pub mod geometry;
 pub mod render;

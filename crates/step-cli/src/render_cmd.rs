@@ -1,0 +1,91 @@
+//! `step render --state S.json --out I.png`: draw an abstract state as the camera would
+//! see it (thin glue over `step_sim::render`; blocks are laid out canonically).
+
+use std::path::PathBuf;
+
+use anyhow::anyhow;
+use step_sim::render::{RenderOptions, render_state_png};
+use step_world::State;
+
+/// `step render` flags.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RenderArgs {
+    /// The state as SPEC JSON (`{"block 1": {...}, ..., "block 5": {...}}`).
+    #[arg(long)]
+    pub state: PathBuf,
+    /// Where to write the PNG.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Image width in pixels.
+    #[arg(long, default_value_t = 640)]
+    pub width: u32,
+    /// Image height in pixels.
+    #[arg(long, default_value_t = 480)]
+    pub height: u32,
+}
+
+/// Render the state file to the PNG file; `Ok(0)` on success. Every error is one line
+/// naming the file and what is wrong with it.
+pub fn run(args: &RenderArgs) -> anyhow::Result<i32> {
+    let path = args.state.display();
+    let text = std::fs::read_to_string(&args.state)
+        .map_err(|e| anyhow!("cannot read state file {path}: {e}"))?;
+    let state = State::from_json(&text).map_err(|e| anyhow!("{path}: {e}"))?;
+    state.validate().map_err(|e| anyhow!("{path}: {e}"))?;
+    let opts = RenderOptions {
+        width: args.width,
+        height: args.height,
+    };
+    let png = render_state_png(&state, &opts).map_err(|e| anyhow!("{path}: {e}"))?;
+    std::fs::write(&args.out, png)
+        .map_err(|e| anyhow!("cannot write {}: {e}", args.out.display()))?;
+    Ok(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(dir: &std::path::Path, state: &str) -> RenderArgs {
+        let s = dir.join("s.json");
+        std::fs::write(&s, state).unwrap();
+        RenderArgs {
+            state: s,
+            out: dir.join("i.png"),
+            width: 320,
+            height: 240,
+        }
+    }
+
+    #[test]
+    fn renders_a_state_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let goal = step_world::TaskSet::builtin().unwrap().tasks[0].goal;
+        let a = args(dir.path(), &goal.to_json_pretty());
+        assert_eq!(run(&a).unwrap(), 0);
+        let png = std::fs::read(&a.out).unwrap();
+        assert_eq!(&png[1..4], b"PNG");
+    }
+
+    #[test]
+    fn errors_are_one_line_and_name_the_problem() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut a = args(dir.path(), "{");
+        let e = format!("{:#}", run(&a).unwrap_err());
+        assert!(e.contains("bad state JSON") && !e.contains('\n'), "{e}");
+
+        a.state = dir.path().join("missing.json");
+        let e = format!("{:#}", run(&a).unwrap_err());
+        assert!(
+            e.contains("cannot read") && e.contains("missing.json"),
+            "{e}"
+        );
+
+        // Block 2 on itself: parses, but is not a legal state.
+        let mut goal = step_world::TaskSet::builtin().unwrap().tasks[0].goal;
+        goal.blocks[1].location = "block 2".parse().unwrap();
+        let a = args(dir.path(), &goal.to_json_pretty());
+        let e = format!("{:#}", run(&a).unwrap_err());
+        assert!(e.contains("illegal state") && !e.contains('\n'), "{e}");
+    }
+}
