@@ -1,3 +1,4 @@
 //! placeholder
+pub mod operators;
 pub mod geometry;
 pub mod render;
