@@ -2,3 +2,4 @@
 pub mod operators;
 pub mod geometry;
 pub mod render;
+pub mod dataset;

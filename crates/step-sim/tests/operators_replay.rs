@@ -2,24 +2,25 @@
 //! under the rules from the recorded state with the recorded parameters, the layouts read
 //! back as the states, and the episode ends at the goal with both arms free.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // tests
+
 use proptest::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use step_sim::geometry::{Layout, after_step, random_start, to_abstract};
 use step_sim::operators::{Operator, operators};
-use step_world::{ArmMode, Arms, State, TaskSet, apply};
+use step_world::{ArmMode, Arms, AssistanceParams, State, StepAction, TaskSet, apply};
 
-/// One episode with the geometry's veto, as the dataset generator runs it.
-fn episode(
-    op: &Operator,
-    task: usize,
-    seed: u64,
-) -> Option<(
+/// `S_0`, the steps, the layouts and the error count of one episode.
+type Recorded = (
     State,
-    Vec<(step_world::StepAction, step_world::AssistanceParams, State)>,
+    Vec<(StepAction, AssistanceParams, State)>,
     Vec<Layout>,
     u32,
-)> {
+);
+
+/// One episode with the geometry's veto, as the dataset generator runs it.
+fn episode(op: &Operator, task: usize, seed: u64) -> Option<Recorded> {
     let set = TaskSet::builtin().unwrap();
     let goal = set.tasks[task].goal;
     let mut op_rng = ChaCha8Rng::seed_from_u64(seed);

@@ -1,0 +1,386 @@
+//! `step dataset check`: everything a dataset claims, verified.
+//!
+//! Unlike [`super::Dataset::load`], which stops at the first malformed line, the check reads
+//! every line and lists every problem: schema errors (file, line, field), then for each
+//! instance a replay of every step with [`step_world::apply`] and the recorded parameters
+//! against the recorded states, the poses read back with [`crate::geometry::to_abstract`],
+//! `Tp` recomputed with [`super::recorded_possible_tasks`], the final state at `d_T = 0`,
+//! and every image decoded as a PNG of the recorded size.
+
+use std::collections::BTreeSet;
+use std::fmt;
+use std::path::Path;
+
+use rayon::prelude::*;
+use step_world::{ArmMode, TaskSet, apply};
+
+use super::format::{line_id, lines, parse_instance, parse_meta, read_text};
+use super::{
+    DatasetError, DatasetMeta, INSTANCES_FILE, ImageSize, Instance, META_FILE,
+    recorded_possible_tasks,
+};
+use crate::geometry::to_abstract;
+
+/// One problem found by [`check()`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Problem {
+    /// The instance id, or `file:line` when the line has no readable id.
+    pub instance: String,
+    /// The step `k` (of `S_k`, `A_k`, `I_k`) when the problem is at one.
+    pub step: Option<usize>,
+    /// The field, with indices (`actions[3]`, `states[4].poses`, `images[2]`).
+    pub field: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl fmt::Display for Problem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "instance {}", self.instance)?;
+        if let Some(k) = self.step {
+            write!(f, ", step {k}")?;
+        }
+        write!(f, ", field {}: {}", self.field, self.message)
+    }
+}
+
+/// What [`check()`] looked at and found.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct CheckReport {
+    /// Lines read.
+    pub instances: usize,
+    /// Steps replayed.
+    pub steps: usize,
+    /// Images decoded.
+    pub images: usize,
+    /// Every problem, in file order.
+    pub problems: Vec<Problem>,
+}
+
+impl CheckReport {
+    /// No problems?
+    pub fn ok(&self) -> bool {
+        self.problems.is_empty()
+    }
+}
+
+fn problem(
+    instance: &str,
+    step: Option<usize>,
+    field: impl Into<String>,
+    message: impl Into<String>,
+) -> Problem {
+    Problem {
+        instance: instance.to_string(),
+        step,
+        field: field.into(),
+        message: message.into(),
+    }
+}
+
+/// Check the dataset in `dir` against the built-in tasks. An `Err` only when the directory
+/// cannot be read at all; everything else is a [`Problem`] in the report.
+pub fn check(dir: &Path) -> Result<CheckReport, DatasetError> {
+    let tasks = TaskSet::builtin().map_err(|e| DatasetError::Io {
+        file: "scenarios/blocks/tasks.json".into(),
+        message: e.to_string(),
+    })?;
+    check_with_tasks(dir, &tasks)
+}
+
+/// [`check()`] against a task set of your own.
+pub fn check_with_tasks(dir: &Path, tasks: &TaskSet) -> Result<CheckReport, DatasetError> {
+    if !dir.is_dir() {
+        return Err(DatasetError::Io {
+            file: dir.display().to_string(),
+            message: "not a directory".into(),
+        });
+    }
+    let mut report = CheckReport::default();
+    let meta = match read_text(&dir.join(META_FILE)).and_then(|t| parse_meta(&t, tasks)) {
+        Ok(m) => Some(m),
+        Err(e) => {
+            report
+                .problems
+                .push(problem(META_FILE, None, "-", e.to_string()));
+            None
+        }
+    };
+    let text = match read_text(&dir.join(INSTANCES_FILE)) {
+        Ok(t) => t,
+        Err(e) => {
+            report
+                .problems
+                .push(problem(INSTANCES_FILE, None, "-", e.to_string()));
+            return Ok(report);
+        }
+    };
+    let mut instances = Vec::new();
+    let mut unreadable = 0;
+    for (line, raw) in lines(&text) {
+        report.instances += 1;
+        match parse_instance(raw, line, tasks) {
+            Ok(i) => instances.push(i),
+            Err(e) => {
+                unreadable += 1;
+                let label = line_id(raw).unwrap_or_else(|| format!("{INSTANCES_FILE}:{line}"));
+                let (field, message) = match &e {
+                    DatasetError::Field { field, .. } => (field.clone(), e.to_string()),
+                    other => ("-".to_string(), other.to_string()),
+                };
+                report.problems.push(problem(&label, None, field, message));
+            }
+        }
+    }
+    if let Some(meta) = &meta {
+        check_meta(meta, &instances, unreadable, &mut report);
+    }
+    let image_size = meta.as_ref().and_then(|m| m.image_size);
+    let per_instance: Vec<(usize, usize, Vec<Problem>)> = instances
+        .par_iter()
+        .map(|inst| check_instance(dir, inst, tasks, image_size))
+        .collect();
+    for (steps, images, problems) in per_instance {
+        report.steps += steps;
+        report.images += images;
+        report.problems.extend(problems);
+    }
+    Ok(report)
+}
+
+/// Cross-checks with `dataset.json`. Counts that depend on the content of lines that could
+/// not be read (`unreadable`) are not compared: the line's own problem says enough.
+fn check_meta(
+    meta: &DatasetMeta,
+    instances: &[Instance],
+    unreadable: usize,
+    report: &mut CheckReport,
+) {
+    let mut ids = BTreeSet::new();
+    let listed: BTreeSet<&str> = meta.operators.iter().map(|o| o.id.as_str()).collect();
+    for i in instances {
+        if !ids.insert(i.id.as_str()) {
+            report
+                .problems
+                .push(problem(&i.id, None, "id", "the id appears twice"));
+        }
+        if !listed.contains(i.operator.as_str()) {
+            report.problems.push(problem(
+                &i.id,
+                None,
+                "operator",
+                format!(
+                    "`{}` is not one of the operators of {META_FILE}",
+                    i.operator
+                ),
+            ));
+        }
+    }
+    if let Some(c) = &meta.counts {
+        let steps: usize = instances.iter().map(Instance::len).sum();
+        let images: usize = instances.iter().map(|i| i.images.len()).sum();
+        for (field, recorded, actual, needs_all) in [
+            ("counts.instances", c.instances, report.instances, false),
+            ("counts.operators", c.operators, meta.operators.len(), false),
+            ("counts.steps", c.steps, steps, true),
+            ("counts.images", c.images, images, true),
+        ] {
+            if recorded != actual && !(needs_all && unreadable > 0) {
+                report.problems.push(problem(
+                    META_FILE,
+                    None,
+                    field,
+                    format!("records {recorded}, found {actual}"),
+                ));
+            }
+        }
+    }
+    for t in meta.tasks.iter().filter(|_| unreadable == 0) {
+        let actual = instances.iter().filter(|i| i.task == t.name).count();
+        if actual != t.instances {
+            report.problems.push(problem(
+                META_FILE,
+                None,
+                format!("tasks[{}]", t.name),
+                format!("records {} instances, found {actual}", t.instances),
+            ));
+        }
+    }
+}
+
+/// Replay, poses, Tp, final state and images of one instance.
+fn check_instance(
+    dir: &Path,
+    inst: &Instance,
+    tasks: &TaskSet,
+    image_size: Option<ImageSize>,
+) -> (usize, usize, Vec<Problem>) {
+    let id = inst.id.as_str();
+    let mut out = Vec::new();
+    if let Some(s0) = inst.states.first()
+        && (s0.arms.left != ArmMode::Free || s0.arms.right != ArmMode::Free)
+    {
+        out.push(problem(
+            id,
+            Some(0),
+            "states[0].arms",
+            "both arms must be free at the start",
+        ));
+    }
+    for (k, s) in inst.states.iter().enumerate() {
+        if let Err(e) = s.validate() {
+            out.push(problem(id, Some(k), format!("states[{k}]"), e.to_string()));
+        }
+    }
+    for (i, (a, p)) in inst.actions.iter().zip(&inst.params).enumerate() {
+        let k = i + 1;
+        let (Some(prev), Some(recorded)) = (inst.states.get(i), inst.states.get(k)) else {
+            continue;
+        };
+        match apply(prev, a, p) {
+            Err(e) => out.push(problem(
+                id,
+                Some(k),
+                format!("actions[{i}]"),
+                format!("`{a}` is not executable from states[{i}]: {e}"),
+            )),
+            Ok(next) if next.blocks != recorded.blocks => {
+                let diff: Vec<String> = next
+                    .iter()
+                    .zip(recorded.iter())
+                    .filter(|((_, x), (_, y))| x != y)
+                    .map(|((b, x), (_, y))| {
+                        format!(
+                            "block {b}: replay gives {}, recorded {}",
+                            describe(x),
+                            describe(y)
+                        )
+                    })
+                    .collect();
+                out.push(problem(
+                    id,
+                    Some(k),
+                    format!("states[{k}].blocks"),
+                    diff.join("; "),
+                ));
+            }
+            Ok(next) if next.arms != recorded.arms => out.push(problem(
+                id,
+                Some(k),
+                format!("states[{k}].arms"),
+                format!(
+                    "replay gives left {}, right {}; recorded left {}, right {}",
+                    next.arms.left, next.arms.right, recorded.arms.left, recorded.arms.right
+                ),
+            )),
+            Ok(_) => {}
+        }
+    }
+    for (k, (s, pose)) in inst.states.iter().zip(&inst.poses).enumerate() {
+        if let Some(layout) = pose {
+            match to_abstract(layout, s.arms) {
+                Ok(read) if read.blocks == s.blocks => {}
+                Ok(read) => {
+                    let diff: Vec<String> = read
+                        .iter()
+                        .zip(s.iter())
+                        .filter(|((_, x), (_, y))| x != y)
+                        .map(|((b, x), (_, y))| {
+                            format!(
+                                "block {b}: poses read {}, blocks say {}",
+                                describe(x),
+                                describe(y)
+                            )
+                        })
+                        .collect();
+                    out.push(problem(
+                        id,
+                        Some(k),
+                        format!("states[{k}].poses"),
+                        diff.join("; "),
+                    ));
+                }
+                Err(e) => out.push(problem(
+                    id,
+                    Some(k),
+                    format!("states[{k}].poses"),
+                    e.to_string(),
+                )),
+            }
+        }
+    }
+    for (k, (s, tp)) in inst.states.iter().zip(&inst.possible_tasks).enumerate() {
+        let expected = recorded_possible_tasks(tasks, s, &inst.task);
+        if *tp != expected {
+            out.push(problem(
+                id,
+                Some(k),
+                format!("possible_tasks[{k}]"),
+                format!(
+                    "recorded [{}], the rule gives [{}]",
+                    tp.join(", "),
+                    expected.join(", ")
+                ),
+            ));
+        }
+    }
+    if let (Some(last), Ok(task)) = (inst.states.last(), tasks.get(&inst.task)) {
+        let d = task.distance(last);
+        if d != 0 {
+            let n = inst.states.len() - 1;
+            out.push(problem(
+                id,
+                Some(n),
+                format!("states[{n}]"),
+                format!("the final state is d_T = {d} from {}, not 0", task.name),
+            ));
+        }
+    }
+    let mut images = 0;
+    for (k, rel) in inst.images.iter().enumerate() {
+        images += 1;
+        if let Err(m) = check_png(&dir.join(rel), image_size) {
+            out.push(problem(
+                id,
+                Some(k),
+                format!("images[{k}]"),
+                format!("{rel}: {m}"),
+            ));
+        }
+    }
+    (inst.actions.len(), images, out)
+}
+
+fn describe(b: &step_world::BlockState) -> String {
+    format!(
+        "({}, {}, {}, {})",
+        b.location, b.orientation, b.top_face, b.specific_location
+    )
+}
+
+/// Decode the whole PNG; check its size when one is recorded.
+fn check_png(path: &Path, size: Option<ImageSize>) -> Result<(), String> {
+    let file = std::fs::File::open(path).map_err(|e| e.to_string())?;
+    let decoder = png::Decoder::new(std::io::BufReader::new(file));
+    let mut reader = decoder.read_info().map_err(|e| format!("not a PNG: {e}"))?;
+    let (w, h) = {
+        let info = reader.info();
+        (info.width, info.height)
+    };
+    if let Some(s) = size
+        && (w, h) != (s.width, s.height)
+    {
+        return Err(format!(
+            "{w}×{h}, but dataset.json records {}×{}",
+            s.width, s.height
+        ));
+    }
+    let len = reader
+        .output_buffer_size()
+        .ok_or_else(|| "the image is too large to decode".to_string())?;
+    let mut buf = vec![0u8; len];
+    reader
+        .next_frame(&mut buf)
+        .map_err(|e| format!("corrupt PNG data: {e}"))?;
+    Ok(())
+}
