@@ -397,7 +397,7 @@ fn paint(color: Color) -> Paint<'static> {
 }
 
 const WOOD: [u8; 3] = [226, 180, 120];
-const EDGE: [u8; 4] = [70, 45, 25, 255];
+const EDGE: [u8; 4] = [50, 32, 16, 255];
 const INK: [u8; 4] = [25, 20, 15, 255];
 const TABLE_TOP: [u8; 3] = [150, 158, 150];
 const ARM: [u8; 3] = [232, 120, 40];
@@ -500,6 +500,19 @@ fn layout_text(s: &str) -> Result<Text, RenderError> {
         bbox = [0.0, 0.0, 1.0, 1.0];
     }
     Ok(Text { contours, bbox })
+}
+
+/// The ten digits, laid out once.
+fn digits() -> Result<&'static [Text], RenderError> {
+    static DIGITS: OnceLock<Option<Vec<Text>>> = OnceLock::new();
+    DIGITS
+        .get_or_init(|| {
+            (0..=9u8)
+                .map(|d| layout_text(&d.to_string()).ok())
+                .collect::<Option<Vec<Text>>>()
+        })
+        .as_deref()
+        .ok_or(RenderError::Font)
 }
 
 /// Fill text whose font-unit points are mapped to pixels by `map`.
@@ -673,6 +686,10 @@ fn draw_label(
             (0.55, 0.55),
             (-0.55, 0.55),
             (0.0, 0.0),
+            (0.0, -0.55),
+            (0.0, 0.55),
+            (-0.55, 0.0),
+            (0.55, 0.0),
         ]
         .iter()
         .any(|&(a, b)| {
@@ -704,8 +721,9 @@ fn draw_label(
                 add(scale(right, a * slack_r), scale(up, b * slack_u)),
             )
         })
-        .find(|&c| !hidden(c))
-        .unwrap_or(centre);
+        .find(|&c| !hidden(c));
+    // Hidden (at least in part) wherever it goes: leave it to the block's other faces.
+    let Some(at) = at else { return };
     let (gx, gy) = (
         (text.bbox[0] + text.bbox[2]) / 2.0,
         (text.bbox[1] + text.bbox[3]) / 2.0,
@@ -863,7 +881,7 @@ pub fn render_rgba_styled(
         255,
     ));
     let cam = Camera::new(opts);
-    let line = (opts.width as f32 / 640.0 * 1.3).max(0.6);
+    let line = (opts.width as f32 / 640.0).max(0.6);
     // The table: a slab under everything else.
     let mut table = Prism::aabb(
         [0.0, 0.0, -0.45],
@@ -872,9 +890,7 @@ pub fn render_rgba_styled(
     );
     table.edges = true;
     draw_prism(&mut pixmap, &cam, &table, style, &[], line, &[]);
-    let labels: Vec<Text> = (0..=9u8)
-        .map(|d| layout_text(&d.to_string()))
-        .collect::<Result<_, _>>()?;
+    let labels = digits()?;
     let prisms = scene(layout, arms);
     let order: Vec<&Prism> = draw_order(&prisms, &cam)
         .into_iter()

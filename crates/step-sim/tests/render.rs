@@ -323,6 +323,26 @@ fn dump_images_for_inspection() {
         render_state_png(&held, &opts).unwrap(),
     )
     .unwrap();
+    // A construction as the dataset generator records it: layouts from after_step.
+    for name in ["Bridge", "Snake"] {
+        let g = goal(name);
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut layout = random_start(&mut rng);
+        let mut s = to_abstract(&layout, Arms::default()).unwrap();
+        for (k, (step, params)) in step_world::task::build_order(&g)
+            .unwrap()
+            .into_iter()
+            .enumerate()
+        {
+            let next = step_world::apply(&s, &step, &params).unwrap();
+            layout = step_sim::geometry::after_step(&layout, &s, &next, &mut rng).unwrap();
+            s = next;
+            if k % 3 == 1 || k % 3 == 2 {
+                let png = render_png(&layout, s.arms, &opts).unwrap();
+                std::fs::write(dir.join(format!("walk-{name}-{k:02}.png")), png).unwrap();
+            }
+        }
+    }
     let small = RenderOptions {
         width: 480,
         height: 360,
