@@ -657,9 +657,10 @@ const GROUP_GAP: f32 = 0.6;
 /// Each structure (a connected set of blocks resting on one another) is built bottom-up
 /// from its table-level blocks, with table blocks at yaw 0 or π/2 and every other block
 /// aligned with its base; a span joining two structures places them 2 apart in the
-/// direction its top face asks for. Structures then stand in one row across the back
-/// half of the table (block-number order, centred), loose lying blocks in rows near the
-/// camera, held blocks lifted at their arm's side ([`held_pose`]). The layout reads back
+/// direction its top face asks for. Loose lying blocks (neutral, alone) go in centred rows
+/// along the front edge; structures stand in one centred row just behind them, in
+/// block-number order; held blocks are lifted at their arm's side ([`held_pose`]). When a
+/// row does not fit, groups are placed first-fit on a grid instead. The layout reads back
 /// exactly: `to_abstract(&canonical_layout(s)?, s.arms) == s`.
 pub fn canonical_layout(state: &State) -> Result<Layout, GeometryError> {
     state.validate()?;

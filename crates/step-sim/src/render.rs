@@ -10,10 +10,12 @@
 //!
 //! ## Camera
 //!
-//! A pinhole camera on the operator's side ([`Camera`]): eye at `(0, -15.5, 11)` in world
-//! units (see [`crate::geometry`]: `x` right, `y` away, `z` up), looking at `(0, 0.6, 1.2)`,
-//! no roll, focal length equal to the image width at 4:3 (narrower aspect ratios keep the
-//! vertical field). The whole table and both arms fit at any size.
+//! A pinhole camera on the operator's side ([`Camera`]): eye at [`Camera::EYE`] =
+//! `(0, -14, 9.5)` in world units (see [`crate::geometry`]: `x` right, `y` away from the
+//! camera, `z` up), looking at [`Camera::TARGET`] = `(0, 0.4, 2.2)`, no roll, so world `x`
+//! is parallel to the image plane (what `top_face` refers to). The focal length is 0.88 ×
+//! the image width at 4:3 (other aspect ratios keep the smaller field), which frames the
+//! table, both arms and structures up to about 7 units high.
 //!
 //! ## Drawing order
 //!
@@ -33,7 +35,9 @@ use std::sync::OnceLock;
 
 use ab_glyph::{Font, FontRef, OutlineCurve};
 use step_world::{ArmMode, Arms, BlockId, Side, State};
-use tiny_skia::{Color, FillRule, Paint, PathBuilder, Pixmap, PixmapPaint, Stroke, Transform};
+use tiny_skia::{Color, FillRule, Paint, PathBuilder, PixmapPaint, Stroke, Transform};
+
+pub use tiny_skia::Pixmap;
 
 use crate::geometry::{GeometryError, Layout, Pose, TABLE, arm_base, canonical_layout, held_pose};
 
@@ -899,7 +903,7 @@ pub fn render_rgba_styled(
     let hulls: Vec<Vec<(f32, f32)>> = order.iter().map(|p| screen_hull(p, &cam)).collect();
     for (k, p) in order.iter().enumerate() {
         let later = hulls.get(k + 1..).unwrap_or(&[]);
-        draw_prism(&mut pixmap, &cam, p, style, &labels, line, later);
+        draw_prism(&mut pixmap, &cam, p, style, labels, line, later);
     }
     Ok(pixmap)
 }
