@@ -808,43 +808,80 @@ fn scene(layout: &Layout, arms: Arms) -> Vec<Prism> {
         let sign = if bx < 0.0 { -1.0 } else { 1.0 };
         let col_x = bx + sign * 0.75;
         out.push(Prism::aabb([col_x, by, -0.6], [1.4, 1.6, 1.6], ARM_DARK));
-        out.push(Prism::aabb([col_x, by, 1.0], [0.7, 0.7, 4.4], ARM));
-        // The gripper hangs over the held block, or rests near the edge.
-        let hold = match arms.get(side) {
-            ArmMode::Holding(b) => Some(*layout.pose(b)),
-            _ => None,
+        // The gripper is at the block it holds or has just released (until `Withdraw`),
+        // else at rest near its edge.
+        let at = match arms.get(side) {
+            ArmMode::Holding(b) | ArmMode::Released(b) => Some(*layout.pose(b)),
+            ArmMode::Free => None,
         };
-        let grip = hold.unwrap_or_else(|| {
+        let grip = at.unwrap_or_else(|| {
             let mut p = held_pose(side);
             p.x = bx - sign * 1.6;
             p
         });
-        // Grip off-centre, on the arm's side, so the block's labels stay visible.
-        let gx = grip.x + sign * 0.95;
-        let beam_len = (gx - col_x).abs() + 0.35;
-        let beam_c = (gx + col_x) / 2.0;
-        let top = grip.top() + 0.9;
+        // Grip off-centre, towards the arm, so the block's labels stay visible.
+        let (ax, ay) = grip.axis();
+        let (wx, wy) = (-ay, ax);
+        let [len, across, _] = grip.dims();
+        let toward = if (col_x - grip.x) * ax + (by - grip.y) * ay >= 0.0 {
+            1.0
+        } else {
+            -1.0
+        };
+        let off = (len / 2.0 - 0.55).clamp(0.0, 0.95) * toward;
+        let (gx, gy) = (grip.x + ax * off, grip.y + ay * off);
+        // The beam stays high (over whatever stands between), a rod drops to the gripper.
+        let top = (grip.top() + 0.9).max(5.0);
         out.push(Prism::aabb(
-            [beam_c, grip.y, top],
-            [beam_len, 0.5, 0.45],
+            [col_x, by, 1.0],
+            [0.7, 0.7, top + 0.45 - 1.0],
             ARM,
         ));
-        let spread = grip.dims()[1] / 2.0 + 0.12;
+        // The beam runs along x from the column, then along y to the gripper.
         out.push(Prism::aabb(
-            [gx, grip.y, grip.top() + 0.3],
-            [0.3, 0.3, 0.6],
-            ARM_DARK,
+            [(gx + col_x) / 2.0, by, top],
+            [(gx - col_x).abs() + 0.5, 0.5, 0.45],
+            ARM,
         ));
-        out.push(Prism::aabb(
-            [gx, grip.y, grip.top() + 0.05],
-            [0.3, 2.0 * spread + 0.15, 0.25],
-            ARM_DARK,
-        ));
-        for s in [-1.0, 1.0] {
+        if (gy - by).abs() > 0.05 {
             out.push(Prism::aabb(
-                [gx, grip.y + s * spread, grip.z - 0.1],
-                [0.3, 0.15, grip.top() - grip.z + 0.15],
-                ARM_DARK,
+                [gx, (gy + by) / 2.0, top],
+                [0.5, (gy - by).abs() + 0.5, 0.45],
+                ARM,
+            ));
+        }
+        out.push(Prism::aabb(
+            [gx, gy, grip.top() + 0.3],
+            [0.3, 0.3, top - grip.top() - 0.3],
+            ARM_DARK,
+        ));
+        let spread = across / 2.0 + 0.12;
+        let turned = |cx: f32, cy: f32, half: [f32; 2], z0: f32, z1: f32| Prism {
+            cx,
+            cy,
+            half,
+            yaw: grip.yaw,
+            z0,
+            z1,
+            color: ARM_DARK,
+            label: None,
+            edges: true,
+        };
+        out.push(turned(
+            gx,
+            gy,
+            [0.15, spread + 0.075],
+            grip.top() + 0.05,
+            grip.top() + 0.3,
+        ));
+        let finger_low = (grip.z - 0.1).max(grip.top() - 0.7);
+        for s in [-1.0, 1.0] {
+            out.push(turned(
+                gx + wx * s * spread,
+                gy + wy * s * spread,
+                [0.15, 0.075],
+                finger_low,
+                grip.top() + 0.05,
             ));
         }
     }

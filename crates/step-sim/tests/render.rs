@@ -210,6 +210,33 @@ fn a_held_block_is_drawn_lifted_at_its_arm() {
     assert!(differing_inside(&with, &without, &top) >= 15);
 }
 
+#[test]
+fn an_arm_that_has_not_withdrawn_is_drawn_at_its_block() {
+    let opts = RenderOptions::default();
+    let l = start_layout(4);
+    let s = to_abstract(&l, Arms::default()).unwrap();
+    let pick: StepAction = "Left: Idle | Right: Pick block 3".parse().unwrap();
+    let held = outcomes(&s, &pick)[0].1;
+    let place: StepAction = "Left: Idle | Right: Stand block 3".parse().unwrap();
+    let released = outcomes(&held, &place)[0].1;
+    assert_eq!(
+        released.arms.right,
+        step_world::ArmMode::Released(step_world::BlockId::new(3).unwrap())
+    );
+    let lr = canonical_layout(&released).unwrap();
+    let at_block = render_rgba(&lr, released.arms, &opts).unwrap();
+    let withdrawn = render_rgba(&lr, Arms::default(), &opts).unwrap();
+    // Above the released block's top, the gripper is drawn only while the arm is there.
+    let cam = Camera::new(&opts);
+    let p = lr.poses[2];
+    let (x, y) = cam.project([p.x, p.y, p.top() + 0.6]).unwrap();
+    let near: Vec<(f32, f32)> = [(-6.0, -6.0), (6.0, -6.0), (6.0, 6.0), (-6.0, 6.0)]
+        .iter()
+        .map(|&(dx, dy)| (x + dx, y + dy))
+        .collect();
+    assert!(differing_inside(&at_block, &withdrawn, &near) > 50);
+}
+
 fn reference_path(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/reference")
