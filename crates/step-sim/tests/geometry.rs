@@ -347,3 +347,23 @@ fn a_span_against_its_fixed_bases_has_no_layout() {
         matches!(canonical_layout(&s), Err(GeometryError::NoLayout { block, .. }) if block == b(4))
     );
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+
+    /// Any state reached by legal steps from a random start reads back from its canonical
+    /// layout (or is one of the rare states with no layout at all).
+    #[test]
+    fn canonical_layout_round_trips(seed in 0u64..1_000_000, steps in 1usize..40) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut s = to_abstract(&random_start(&mut rng), Arms::default()).unwrap();
+        for _ in 0..steps {
+            let Some((_, next)) = random_step(&s, &mut rng) else { break };
+            s = next;
+        }
+        match canonical_layout(&s) {
+            Ok(l) => proptest::prop_assert_eq!(to_abstract(&l, s.arms).unwrap(), s),
+            Err(e) => proptest::prop_assert!(matches!(e, GeometryError::NoLayout { .. }), "{}", e),
+        }
+    }
+}
