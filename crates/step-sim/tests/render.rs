@@ -370,6 +370,27 @@ fn dump_images_for_inspection() {
             }
         }
     }
+    // Canonical layouts of states a random walk reaches (as a planner might predict).
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let mut s = to_abstract(&start_layout(21), Arms::default()).unwrap();
+    let all = step_world::ArmAction::all();
+    let mut k = 0;
+    while k < 6 {
+        let pick = |rng: &mut ChaCha8Rng| all[rand::Rng::random_range(rng, 0..all.len())];
+        let step = StepAction::new(pick(&mut rng), pick(&mut rng));
+        let outs = outcomes(&s, &step);
+        if outs.is_empty() {
+            continue;
+        }
+        s = outs[rand::Rng::random_range(&mut rng, 0..outs.len())].1;
+        if s.iter().filter(|(_, b)| !b.is_neutral()).count() >= 3 {
+            if let Ok(png) = render_state_png(&s, &opts) {
+                std::fs::write(dir.join(format!("random-{k}.png")), png).unwrap();
+                std::fs::write(dir.join(format!("random-{k}.json")), s.to_json_pretty()).unwrap();
+                k += 1;
+            }
+        }
+    }
     let small = RenderOptions {
         width: 480,
         height: 360,
