@@ -1,1 +1,62 @@
-fn main() {}
+//! `step`: the command-line front end of STEP-rs.
+//!
+//! Thin glue: clap parses the flags, each subcommand module validates them into library
+//! calls and prints the result. Exit codes: 0 success, 1 the command ran and found a
+//! problem (a rule violation, a failed check, a failed model call), 2 bad input (a missing
+//! file, bad JSON, an unknown task, a bad flag).
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod domain_cmd;
+mod model_cmd;
+
+/// STEP: state-aware task estimation and planning for human-robot hand-overs.
+#[derive(Parser)]
+#[command(name = "step", version, about, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The world model: tasks, the state schema, rule checks, the symbolic planner, PDDL.
+    #[command(subcommand)]
+    Domain(domain_cmd::DomainCmd),
+    /// Model endpoints.
+    #[command(subcommand)]
+    Model(ModelCmd),
+}
+
+#[derive(Subcommand)]
+enum ModelCmd {
+    /// One tiny call to a model endpoint: latency and the capabilities it shows.
+    Ping {
+        /// Model profile from step.toml (default: the config's default profile, or
+        /// OPENAI_BASE_URL / OPENAI_API_KEY).
+        #[arg(long)]
+        model: Option<String>,
+        /// Config file (default: $STEP_CONFIG, ./step.toml, the built-in profiles).
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Domain(cmd) => domain_cmd::run(cmd),
+        Command::Model(ModelCmd::Ping { model, config }) => {
+            model_cmd::run_ping(model.as_deref(), config.as_deref())
+        }
+    };
+    match result {
+        Ok(code) => ExitCode::from(u8::try_from(code).unwrap_or(1)),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,223 @@
+//! `step domain …`: the world model from the command line.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use step_world::solver::{ArmUse, SolveOptions, solve};
+use step_world::{State, StepAction, TaskSet};
+
+/// `step domain` subcommands.
+#[derive(Subcommand)]
+pub enum DomainCmd {
+    /// List the tasks: name, one-line description and goal state.
+    Tasks {
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print the JSON Schema of the state (OpenAI strict structured-output form).
+    Schema,
+    /// Apply steps to a state and print each resulting state's d_T per task.
+    Check(CheckArgs),
+    /// An optimal plan from a state to a task's goal.
+    Solve(SolveArgs),
+    /// Write a STRIPS domain and one problem per task, for classical planners.
+    Pddl {
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Start state (default: every block lying on its face on the table).
+        #[arg(long)]
+        state: Option<PathBuf>,
+    },
+}
+
+/// `step domain check`.
+#[derive(Args)]
+pub struct CheckArgs {
+    /// The state, as SPEC JSON (`"block 1"` … `"block 5"`); arms are free unless a block is
+    /// in a gripper.
+    #[arg(long)]
+    state: PathBuf,
+    /// Steps, one per line: `Left: <action> | Right: <action>`.
+    #[arg(long)]
+    actions: PathBuf,
+    /// Choose each step's assistance parameters to get closest to this task's goal
+    /// (default: the first valid parameters in the rules' fixed order).
+    #[arg(long)]
+    task: Option<String>,
+}
+
+/// Which arms the planner uses.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum ArmsFlag {
+    /// Both arms, at once where possible.
+    Two,
+    /// The left arm only.
+    One,
+}
+
+/// `step domain solve`.
+#[derive(Args)]
+pub struct SolveArgs {
+    /// The start state, as SPEC JSON.
+    #[arg(long)]
+    state: PathBuf,
+    /// The task whose goal to reach (any relabeling).
+    #[arg(long)]
+    task: String,
+    /// Two arms or one.
+    #[arg(long, value_enum, default_value = "two")]
+    arms: ArmsFlag,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+fn read_state(path: &Path) -> Result<State> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let s = State::from_json(&text).with_context(|| format!("{}", path.display()))?;
+    s.validate().with_context(|| format!("{}", path.display()))?;
+    Ok(s)
+}
+
+/// Run a `step domain` subcommand; returns the exit code.
+pub fn run(cmd: &DomainCmd) -> Result<i32> {
+    let tasks = TaskSet::builtin()?;
+    match cmd {
+        DomainCmd::Tasks { json } => {
+            if *json {
+                let v: Vec<_> = tasks
+                    .tasks
+                    .iter()
+                    .map(|t| serde_json::json!({"name": t.name, "description": t.description, "goal": t.goal}))
+                    .collect();
+                println!("{}", serde_json::to_string_pretty(&v)?);
+            } else {
+                for t in &tasks.tasks {
+                    println!("{:<22} {}", t.name, t.description);
+                    for (b, bs) in t.goal.iter() {
+                        println!(
+                            "    block {b}: {:<13} {:<12} {:<13} {}",
+                            bs.location.to_string(),
+                            bs.orientation.to_string(),
+                            bs.top_face.to_string(),
+                            bs.specific_location
+                        );
+                    }
+                }
+            }
+            Ok(0)
+        }
+        DomainCmd::Schema => {
+            println!("{}", serde_json::to_string_pretty(&step_world::schema::state_schema())?);
+            Ok(0)
+        }
+        DomainCmd::Check(args) => check(&tasks, args),
+        DomainCmd::Solve(args) => solve_cmd(&tasks, args),
+        DomainCmd::Pddl { out, state } => {
+            let start = match state {
+                Some(p) => read_state(p)?,
+                None => step_world::task::flat_start(),
+            };
+            std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+            let write = |name: &str, text: &str| -> Result<()> {
+                let p = out.join(name);
+                std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))
+            };
+            write("domain.pddl", &step_world::pddl::domain())?;
+            for (i, t) in tasks.tasks.iter().enumerate() {
+                let Some(p) = step_world::pddl::problem(&start, &tasks, i) else { continue };
+                let file = format!("problem-{}.pddl", t.name.to_ascii_lowercase().replace(' ', "-"));
+                write(&file, &p)?;
+                println!("{}", out.join(file).display());
+            }
+            println!("{}", out.join("domain.pddl").display());
+            Ok(0)
+        }
+    }
+}
+
+fn distances(tasks: &TaskSet, s: &State) -> String {
+    tasks
+        .tasks
+        .iter()
+        .map(|t| format!("{} {}", t.name, t.distance(s)))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+fn check(tasks: &TaskSet, args: &CheckArgs) -> Result<i32> {
+    let mut state = read_state(&args.state)?;
+    let text = std::fs::read_to_string(&args.actions)
+        .with_context(|| format!("cannot read {}", args.actions.display()))?;
+    let steps = StepAction::parse_lines(&text).with_context(|| format!("{}", args.actions.display()))?;
+    let target = args.task.as_deref().map(|n| tasks.get(n)).transpose()?;
+    println!("S_0: d_T: {}", distances(tasks, &state));
+    for (i, step) in steps.iter().enumerate() {
+        let outs = step_world::outcomes(&state, step);
+        let chosen = match target {
+            Some(t) => outs.iter().min_by_key(|(_, s)| t.distance(s)),
+            None => outs.first(),
+        };
+        let Some((params, next)) = chosen else {
+            let why = step_world::rules::explain(&state, step)
+                .map(|v| v.to_string())
+                .unwrap_or_else(|| "no outcome".into());
+            println!("step {}: {step}: NOT EXECUTABLE: {why}", i + 1);
+            return Ok(1);
+        };
+        println!(
+            "step {}: {step}\n    params: left {}; right {}\n    d_T: {}",
+            i + 1,
+            params.left,
+            params.right,
+            distances(tasks, next)
+        );
+        state = *next;
+    }
+    Ok(0)
+}
+
+fn solve_cmd(tasks: &TaskSet, args: &SolveArgs) -> Result<i32> {
+    let start = read_state(&args.state)?;
+    let task = tasks.get(&args.task)?;
+    let arms = match args.arms {
+        ArmsFlag::Two => ArmUse::Two,
+        ArmsFlag::One => ArmUse::One,
+    };
+    let plan = match solve(&start, &task.relabeled, &SolveOptions { arms, ..Default::default() }) {
+        Ok(p) => p,
+        Err(e) => bail!("{}: {e}", task.name),
+    };
+    if args.json {
+        let v = serde_json::json!({
+            "task": task.name,
+            "steps": plan.steps,
+            "params": plan.params,
+            "states": plan.states,
+            "d_T": plan.states.iter().map(|s| task.distance(s)).collect::<Vec<_>>(),
+            "expanded": plan.expanded,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!(
+            "{}: {} steps, {} arm actions (d_T {} -> 0)",
+            task.name,
+            plan.steps.len(),
+            plan.active_actions(),
+            task.distance(&start)
+        );
+        for (i, (step, p)) in plan.steps.iter().zip(&plan.params).enumerate() {
+            let d = plan.states.get(i + 1).map(|s| task.distance(s)).unwrap_or(0);
+            println!("{:>3}. {step}   [d_T {d}]", i + 1);
+            for (side, ap) in [("left", p.left), ("right", p.right)] {
+                if ap != step_world::ArmParams::None {
+                    println!("       {side}: {ap}");
+                }
+            }
+        }
+    }
+    Ok(0)
+}
