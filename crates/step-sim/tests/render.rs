@@ -383,12 +383,11 @@ fn dump_images_for_inspection() {
             continue;
         }
         s = outs[rand::Rng::random_range(&mut rng, 0..outs.len())].1;
-        if s.iter().filter(|(_, b)| !b.is_neutral()).count() >= 3 {
-            if let Ok(png) = render_state_png(&s, &opts) {
-                std::fs::write(dir.join(format!("random-{k}.png")), png).unwrap();
-                std::fs::write(dir.join(format!("random-{k}.json")), s.to_json_pretty()).unwrap();
-                k += 1;
-            }
+        let built = s.iter().filter(|(_, b)| !b.is_neutral()).count();
+        if let (true, Ok(png)) = (built >= 3, render_state_png(&s, &opts)) {
+            std::fs::write(dir.join(format!("random-{k}.png")), png).unwrap();
+            std::fs::write(dir.join(format!("random-{k}.json")), s.to_json_pretty()).unwrap();
+            k += 1;
         }
     }
     let small = RenderOptions {
