@@ -1009,10 +1009,13 @@ pub fn storyboard_png(
     let caption_h = (opts.height / 10).max(16);
     let n = u32::try_from(states.len().max(1)).unwrap_or(1);
     let (w, h) = (opts.width.saturating_mul(n), opts.height + caption_h);
-    check_size(&RenderOptions {
-        width: w.min(8192),
-        height: h,
-    })?;
+    // A storyboard may be wider than one image, within reason.
+    if w > 32_768 || h > 8192 {
+        return Err(RenderError::BadSize {
+            width: w,
+            height: h,
+        });
+    }
     let mut board = Pixmap::new(w, h).ok_or(RenderError::BadSize {
         width: w,
         height: h,
