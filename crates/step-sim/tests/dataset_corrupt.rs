@@ -130,6 +130,12 @@ fn block_7_in_an_action() {
     assert_eq!(r.problems.len(), 1, "{:?}", r.problems);
     assert_eq!(r.problems[0].instance, "0003");
     assert_eq!(r.problems[0].field, "actions[1]");
+    assert_eq!(r.problems[0].step, Some(2));
+    assert!(
+        r.problems[0].message.starts_with("instances.jsonl:4: "),
+        "{}",
+        r.problems[0]
+    );
 }
 
 #[test]

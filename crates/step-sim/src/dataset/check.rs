@@ -124,11 +124,14 @@ pub fn check_with_tasks(dir: &Path, tasks: &TaskSet) -> Result<CheckReport, Data
             Err(e) => {
                 unreadable += 1;
                 let label = line_id(raw).unwrap_or_else(|| format!("{INSTANCES_FILE}:{line}"));
-                let (field, message) = match &e {
-                    DatasetError::Field { field, .. } => (field.clone(), e.to_string()),
+                let (field, message) = match e {
+                    DatasetError::Field { field, message, .. } => {
+                        (field, format!("{INSTANCES_FILE}:{line}: {message}"))
+                    }
                     other => ("-".to_string(), other.to_string()),
                 };
-                report.problems.push(problem(&label, None, field, message));
+                let step = step_of_field(&field);
+                report.problems.push(problem(&label, step, field, message));
             }
         }
     }
@@ -349,6 +352,18 @@ fn check_instance(
         }
     }
     (inst.actions.len(), images, out)
+}
+
+/// The step a field refers to: `actions[i]` and `params[i]` are step `i + 1`; `states[k]`,
+/// `possible_tasks[k]` and `images[k]` are step `k`.
+fn step_of_field(field: &str) -> Option<usize> {
+    let (name, rest) = field.split_once('[')?;
+    let index: usize = rest.split_once(']')?.0.parse().ok()?;
+    match name {
+        "actions" | "params" => Some(index + 1),
+        "states" | "possible_tasks" | "images" => Some(index),
+        _ => None,
+    }
 }
 
 fn describe(b: &step_world::BlockState) -> String {
