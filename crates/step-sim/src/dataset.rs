@@ -363,3 +363,29 @@ pub fn recorded_possible_tasks(tasks: &TaskSet, state: &State, task: &str) -> Ve
         tp.into_iter().map(str::to_string).collect()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use step_world::task::flat_start;
+
+    #[test]
+    fn tp_is_the_strict_rule_or_the_instance_task() {
+        let tasks = TaskSet::builtin().unwrap();
+        assert_eq!(
+            recorded_possible_tasks(&tasks, &flat_start(), "Bridge").len(),
+            8
+        );
+        // A goal is an intermediate state of its own task.
+        let arch = tasks.get("Arch").unwrap();
+        let tp = recorded_possible_tasks(&tasks, &arch.goal, "Arch");
+        assert!(tp.contains(&"Arch".to_string()), "{tp:?}");
+        // Five standing blocks fit no structure: the annotator records the task.
+        let mut s = flat_start();
+        for b in step_world::BlockId::ALL {
+            s.block_mut(b).orientation = step_world::Orientation::Stand;
+        }
+        assert!(tasks.possible_tasks(&s).is_empty());
+        assert_eq!(recorded_possible_tasks(&tasks, &s, "Snake"), ["Snake"]);
+    }
+}

@@ -399,3 +399,30 @@ fn check_png(path: &Path, size: Option<ImageSize>) -> Result<(), String> {
         .map_err(|e| format!("corrupt PNG data: {e}"))?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fields_name_their_step() {
+        assert_eq!(step_of_field("actions[3]"), Some(4));
+        assert_eq!(step_of_field("params[0]"), Some(1));
+        assert_eq!(step_of_field("states[2].blocks"), Some(2));
+        assert_eq!(step_of_field("images[5]"), Some(5));
+        assert_eq!(step_of_field("possible_tasks[0][1]"), Some(0));
+        assert_eq!(step_of_field("task"), None);
+        assert_eq!(step_of_field("-"), None);
+    }
+
+    #[test]
+    fn problems_print_instance_step_and_field() {
+        let p = problem("0003", Some(2), "images[2]", "missing");
+        assert_eq!(
+            p.to_string(),
+            "instance 0003, step 2, field images[2]: missing"
+        );
+        let q = problem("0003", None, "task", "unknown");
+        assert_eq!(q.to_string(), "instance 0003, field task: unknown");
+    }
+}

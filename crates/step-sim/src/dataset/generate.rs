@@ -82,15 +82,6 @@ impl GenerateConfig {
                 "at least two operators (one for the example pool, one evaluated)".into(),
             );
         }
-        if self.operators > 100 {
-            return bad(
-                "operators",
-                format!(
-                    "{} is more than the 100 operator ids op00..op99",
-                    self.operators
-                ),
-            );
-        }
         if self.example_operators == 0 || self.example_operators >= self.operators {
             return bad(
                 "example_operators",
@@ -427,4 +418,40 @@ pub fn generate(
         per_task,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn instance_seeds_differ_by_seed_index_and_attempt() {
+        let mut seen = std::collections::BTreeSet::new();
+        for seed in 0..4 {
+            for index in 0..50 {
+                for attempt in 0..3 {
+                    assert!(seen.insert(instance_seed(seed, index, attempt)));
+                }
+            }
+        }
+        assert_eq!(instance_seed(0, 7, 1), instance_seed(0, 7, 1));
+        assert_eq!(instance_id(7), "0007");
+        assert_eq!(instance_id(495), "0495");
+    }
+
+    #[test]
+    fn configs_are_validated() {
+        assert!(GenerateConfig::default().validate().is_ok());
+        let small = GenerateConfig {
+            images: true,
+            width: 8,
+            ..GenerateConfig::default()
+        };
+        assert!(small.validate().is_err());
+        let one = GenerateConfig {
+            operators: 1,
+            ..GenerateConfig::default()
+        };
+        assert!(one.validate().is_err());
+    }
 }

@@ -172,3 +172,17 @@ impl fmt::Display for Stats {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distributions() {
+        assert_eq!(Distribution::of(&[]), None);
+        let d = Distribution::of(&[5, 1, 3, 10]).unwrap();
+        assert_eq!((d.min, d.median, d.max), (1, 3, 10));
+        assert!((d.mean - 4.75).abs() < 1e-9);
+        assert_eq!(d.to_string(), "min 1, median 3, mean 4.75, max 10");
+    }
+}
