@@ -682,6 +682,10 @@ impl<R: Rng + ?Sized> Run<'_, R> {
             } else {
                 (Side::Right, Side::Left)
             };
+            // An arm that lingers this round (its wish clears the flag).
+            let lingering = Side::BOTH.iter().any(|&s| {
+                self.plan(s).linger && matches!(self.state.arms.get(s), ArmMode::Released(_))
+            });
             let w1 = self.wish(first);
             let w2 = self.wish(second);
             let mid = |s: Side, st: &State| st.arms.get(s) != ArmMode::Free;
@@ -719,7 +723,7 @@ impl<R: Rng + ?Sized> Run<'_, R> {
             }
             if !order.is_empty() && self.try_step(&order) {
                 failures = 0;
-            } else if self.plans.iter().any(|p| p.linger) {
+            } else if lingering {
                 // An arm lingered and nothing else was to do: the step is an idle one.
                 let s = self.state;
                 if !self.record(StepAction::IDLE, AssistanceParams::NONE, s) {

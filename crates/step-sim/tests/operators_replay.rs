@@ -89,6 +89,7 @@ fn most_starts_succeed_and_styles_show_in_the_recordings() {
     let mut both = [0usize; 19];
     let mut steps = [0usize; 19];
     let mut errors = [0u32; 19];
+    let mut idle = [0usize; 19];
     for seed in 0..400u64 {
         let op = &ops[(seed % 19) as usize];
         if let Some((_, st, _, e)) = episode(op, (seed % 8) as usize, seed) {
@@ -96,6 +97,7 @@ fn most_starts_succeed_and_styles_show_in_the_recordings() {
             both[op.index] += st.iter().filter(|(a, _, _)| a.active_arms() == 2).count();
             steps[op.index] += st.len();
             errors[op.index] += e;
+            idle[op.index] += st.iter().filter(|(a, _, _)| a.active_arms() == 0).count();
         }
     }
     assert!(ok >= 360, "{ok} of 400 starts built");
@@ -104,6 +106,9 @@ fn most_starts_succeed_and_styles_show_in_the_recordings() {
     assert!(rate(3) > 2.0 * rate(0), "{} vs {}", rate(3), rate(0));
     // op03 (error 25%) errs more than op00 (3%).
     assert!(errors[3] > errors[0], "{} vs {}", errors[3], errors[0]);
+    // op00 never hesitates (idle 0%): no all-idle step; op02 (idle 20%) has some.
+    assert_eq!(idle[0], 0);
+    assert!(idle[2] > 0);
 }
 
 #[test]
