@@ -1,1 +1,39 @@
-//! placeholder
+//! # step-planner: the STEP pipeline and its estimators
+//!
+//! STEP (paper §III) turns a hand-over — the operator's actions `A_1..A_k` and one image
+//! `I_k` — into the estimated task, the estimated current state, the remaining actions
+//! and the predicted state after each, from which every action's assistance parameters
+//! follow. The estimators:
+//!
+//! * **`llm`** ([`Pipeline`]): prompt templates ([`Prompts`]) → a [`step_llm::ModelRunner`]
+//!   → parse and validate ([`parse`]), for any [`step_llm::ChatModel`]: task estimation
+//!   ∥ state generation (regions → five concurrent block questions → JSON), then rollouts
+//!   of action prediction and two-step state propagation, truncated at the first minimum
+//!   of `d_T` ([`rollout`]). [`Pipeline::run_baseline`] is the AntGPT-style baseline.
+//! * **`sim`** ([`SimModel`]) **[ext]**: a simulated model behind the same trait that
+//!   answers from the ground truth and the world rules with a seeded error profile, so
+//!   offline runs go through the real prompts, parsers, sampling and scheduling.
+//! * **`oracle`** ([`run_oracle`]) **[ext]**: ground truth plus the optimal symbolic
+//!   planner; the upper bound.
+//!
+//! Every run returns a [`PlanResult`]; a stage whose answer stays invalid after the
+//! re-asks is a [`StageFailure`] in it, never a default.
+
+pub mod describe;
+mod error;
+mod input;
+mod oracle;
+pub mod parse;
+mod pipeline;
+pub mod prompts;
+mod result;
+pub mod rollout;
+pub mod sim;
+
+pub use error::{ParseError, PlannerError};
+pub use input::{Example, ExamplePool, GroundTruth, HandOver};
+pub use oracle::{ORACLE_LABEL, run_oracle};
+pub use pipeline::{Pipeline, PipelineConfig, stage};
+pub use prompts::Prompts;
+pub use result::{PlanResult, RolloutTrace, StageFailure};
+pub use sim::{SIM_ENDPOINT, SimModel, SimPayload, SimProfile};

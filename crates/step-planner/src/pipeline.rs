@@ -1,0 +1,659 @@
+//! The `llm` estimator family: STEP (paper §III) and the AntGPT-style baseline, for any
+//! [`ChatModel`] behind a [`ModelRunner`].
+//!
+//! ```text
+//!            ┌─ task_estimation ──────────────────────────────┐
+//! hand-over ─┤                                                ├─▶ rollouts (≤ max_rollouts):
+//!            └─ block_regions → 5 × block_question → state_format ┘   action_prediction
+//!                                                                  → per action: propagation_describe
+//!                                                                               → propagation_state
+//!                                                                  → d_T, keep to the first minimum
+//! ```
+//!
+//! Task and state estimation run concurrently, and so do the five block questions; the
+//! rest is a chain. Every query draws `n` samples and the runner's [`step_llm::Selection`]
+//! keeps one; an answer that fails validation is asked again (`reask` times) with the
+//! error appended to the conversation, then recorded as a [`StageFailure`] — never
+//! replaced by a default.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use futures_util::future::join_all;
+use serde::Serialize;
+use serde_json::json;
+use step_llm::{ChatRequest, Message, ModelRunner, Payload};
+use step_world::{BlockId, State, StepAction, Task, TaskSet, schema};
+
+use crate::describe::describe_change;
+use crate::error::{ParseError, PlannerError};
+use crate::input::{Example, ExamplePool, HandOver};
+use crate::parse::{parse_actions, parse_state, parse_task, parse_text};
+use crate::prompts::Prompts;
+use crate::result::{PlanResult, RolloutTrace, StageFailure};
+use crate::rollout::{keep_until_first_min, params_between};
+use crate::sim::{SIM_ENDPOINT, SimPayload};
+
+/// Stage labels (the `stage` of every request and call record).
+pub mod stage {
+    /// Task estimation.
+    pub const TASK_ESTIMATION: &str = "task_estimation";
+    /// State generation (a): block regions in the image.
+    pub const BLOCK_REGIONS: &str = "block_regions";
+    /// State generation (b): one block's attributes.
+    pub const BLOCK_QUESTION: &str = "block_question";
+    /// State generation (c): the JSON state.
+    pub const STATE_FORMAT: &str = "state_format";
+    /// Action prediction.
+    pub const ACTION_PREDICTION: &str = "action_prediction";
+    /// State propagation (a): the change in words.
+    pub const PROPAGATION_DESCRIBE: &str = "propagation_describe";
+    /// State propagation (b): the next JSON state.
+    pub const PROPAGATION_STATE: &str = "propagation_state";
+}
+
+/// Options of the `llm` pipeline. Every field changes outputs and is named in
+/// [`PlanResult::options`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PipelineConfig {
+    /// Samples per query (paper: 5).
+    pub n: u32,
+    /// Sampling temperature (None: the endpoint's default).
+    pub temperature: Option<f32>,
+    /// Re-asks after a rejected answer (with the validation error appended).
+    pub reask: u32,
+    /// Rollouts of action prediction + propagation (paper: `max_rollout`, default 3).
+    pub max_rollouts: u32,
+    /// Task-estimation examples, round-robin across tasks (default 8: one per task).
+    pub task_examples: usize,
+    /// Example images (with their JSON state) in the block-region query.
+    pub state_examples: usize,
+    /// `performed -> future` examples of the estimated task for action prediction.
+    pub action_examples: usize,
+    /// Transition examples of the estimated task for state propagation.
+    pub propagation_examples: usize,
+    /// Stop propagating at the first predicted state with `d_T = 0` (identical results:
+    /// truncation keeps nothing after the first minimum; saves calls).
+    pub early_stop: bool,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            n: 5,
+            temperature: None,
+            reask: 1,
+            max_rollouts: 3,
+            task_examples: 8,
+            state_examples: 1,
+            action_examples: 3,
+            propagation_examples: 2,
+            early_stop: true,
+        }
+    }
+}
+
+/// The `llm` estimator: prompts, a model runner, the tasks and the example pool.
+#[derive(Clone)]
+pub struct Pipeline {
+    runner: ModelRunner,
+    prompts: Arc<Prompts>,
+    tasks: Arc<TaskSet>,
+    pool: Arc<ExamplePool>,
+    config: PipelineConfig,
+}
+
+struct Ask<'a, T> {
+    stage: &'static str,
+    message: Message,
+    payload: SimPayload,
+    schema: bool,
+    max_tokens: u32,
+    parse: &'a (dyn Fn(&str) -> Result<T, ParseError> + Sync),
+}
+
+impl Pipeline {
+    /// A pipeline.
+    pub fn new(
+        runner: ModelRunner,
+        prompts: Arc<Prompts>,
+        tasks: Arc<TaskSet>,
+        pool: Arc<ExamplePool>,
+        config: PipelineConfig,
+    ) -> Self {
+        Self {
+            runner,
+            prompts,
+            tasks,
+            pool,
+            config,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &PipelineConfig {
+        &self.config
+    }
+
+    /// The model runner (its recorder holds the call records).
+    pub fn runner(&self) -> &ModelRunner {
+        &self.runner
+    }
+
+    /// `simulated model` for the `sim` model, else the model id.
+    pub fn label(&self) -> String {
+        let id = self.runner.model().id();
+        if id.endpoint == SIM_ENDPOINT {
+            "simulated model".to_string()
+        } else {
+            id.to_string()
+        }
+    }
+
+    /// Every option that changes the outputs of `method`.
+    pub fn options(&self, method: &str) -> BTreeMap<String, String> {
+        let c = &self.config;
+        let mut o = BTreeMap::new();
+        let mut put = |k: &str, v: String| {
+            o.insert(k.to_string(), v);
+        };
+        put("method", method.to_string());
+        put("model", self.runner.model().id().to_string());
+        put("selection", self.runner.selection().to_string());
+        put("n", c.n.to_string());
+        put(
+            "temperature",
+            c.temperature
+                .map_or("default".to_string(), |t| t.to_string()),
+        );
+        put("reask", c.reask.to_string());
+        put("task_examples", c.task_examples.to_string());
+        put("action_examples", c.action_examples.to_string());
+        put("prompts", self.prompts.digest().to_string());
+        put("tasks", self.tasks.scenario.clone());
+        put("example_pool", pool_digest(&self.pool));
+        if method == "step" {
+            put("max_rollouts", c.max_rollouts.to_string());
+            put("state_examples", c.state_examples.to_string());
+            put("propagation_examples", c.propagation_examples.to_string());
+            put("early_stop", c.early_stop.to_string());
+        }
+        o
+    }
+
+    fn empty_result(&self, method: &str) -> PlanResult {
+        PlanResult {
+            method: method.to_string(),
+            task: None,
+            state: None,
+            steps: Vec::new(),
+            states: Vec::new(),
+            params: Vec::new(),
+            flags: Vec::new(),
+            d_t: Vec::new(),
+            rollouts: Vec::new(),
+            failures: Vec::new(),
+            options: self.options(method),
+            label: self.label(),
+        }
+    }
+
+    /// STEP on one hand-over. Stage failures are in [`PlanResult::failures`]; an `Err`
+    /// only for a broken template.
+    pub async fn run_step(&self, h: &HandOver) -> Result<PlanResult, PlannerError> {
+        let mut out = self.empty_result("step");
+        let (task, state) = tokio::join!(self.estimate_task(h), self.estimate_state(h));
+        let (task, mut f1) = task?;
+        let (state, mut f2) = state?;
+        out.failures.append(&mut f1);
+        out.failures.append(&mut f2);
+        out.task = task.as_ref().map(|t| t.name.clone());
+        out.state = state;
+        let (Some(task), Some(state)) = (task, state) else {
+            return Ok(out);
+        };
+        self.rollouts(h, task, state, &mut out).await?;
+        Ok(out)
+    }
+
+    /// The AntGPT-style baseline: task estimation, then one action prediction; no
+    /// state, no assistance parameters.
+    pub async fn run_baseline(&self, h: &HandOver) -> Result<PlanResult, PlannerError> {
+        let mut out = self.empty_result("baseline");
+        let (task, mut f) = self.estimate_task(h).await?;
+        out.failures.append(&mut f);
+        let Some(task) = task else { return Ok(out) };
+        out.task = Some(task.name.clone());
+        match self.predict_actions(h, task, &h.actions).await? {
+            Ok(steps) => {
+                out.params = vec![None; steps.len()];
+                out.steps = steps;
+            }
+            Err(fail) => out.failures.push(fail),
+        }
+        Ok(out)
+    }
+
+    async fn rollouts(
+        &self,
+        h: &HandOver,
+        task: &Task,
+        estimated: State,
+        out: &mut PlanResult,
+    ) -> Result<(), PlannerError> {
+        let mut history = h.actions.clone();
+        let mut current = estimated;
+        out.states.push(current);
+        out.d_t.push(task.distance(&current));
+        for _ in 0..self.config.max_rollouts {
+            if task.distance(&current) == 0 {
+                break;
+            }
+            let predicted = match self.predict_actions(h, task, &history).await? {
+                Ok(p) => p,
+                Err(fail) => {
+                    out.failures.push(fail);
+                    break;
+                }
+            };
+            let mut trace = RolloutTrace {
+                history_len: history.len(),
+                predicted: predicted.clone(),
+                states: vec![current],
+                descriptions: Vec::new(),
+                d_t: vec![task.distance(&current)],
+                kept: 0,
+                stopped_early: false,
+            };
+            let mut prop_history = history.clone();
+            for (j, action) in predicted.iter().enumerate() {
+                if self.config.early_stop && trace.d_t.last() == Some(&0) {
+                    trace.stopped_early = j < predicted.len();
+                    break;
+                }
+                let before = trace.states.last().copied().unwrap_or(current);
+                match self
+                    .propagate(h, task, &prop_history, &before, action)
+                    .await?
+                {
+                    Ok((description, next)) => {
+                        trace.descriptions.push(description);
+                        trace.d_t.push(task.distance(&next));
+                        trace.states.push(next);
+                        prop_history.push(*action);
+                    }
+                    Err(fail) => {
+                        out.failures.push(fail);
+                        break;
+                    }
+                }
+            }
+            let kept = keep_until_first_min(&trace.d_t);
+            trace.kept = kept;
+            for i in 0..kept {
+                let (Some(step), Some(before), Some(after)) = (
+                    predicted.get(i),
+                    trace.states.get(i),
+                    trace.states.get(i + 1),
+                ) else {
+                    break;
+                };
+                let params = params_between(before, step, after);
+                if params.is_none() {
+                    out.flags.push(out.steps.len());
+                }
+                out.steps.push(*step);
+                out.params.push(params);
+                out.states.push(*after);
+                out.d_t.push(task.distance(after));
+            }
+            history.extend(predicted.iter().take(kept).copied());
+            current = trace.states.get(kept).copied().unwrap_or(current);
+            out.rollouts.push(trace);
+            // A rollout that keeps nothing would repeat with identical inputs.
+            if kept == 0 {
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    // ---- stages ------------------------------------------------------------------
+
+    /// Task estimation: the task (validated against the task list) or failures.
+    async fn estimate_task(
+        &self,
+        h: &HandOver,
+    ) -> Result<(Option<&Task>, Vec<StageFailure>), PlannerError> {
+        let names = self.tasks.names();
+        let examples = self
+            .pool
+            .for_task_estimation(&names, self.config.task_examples);
+        let mut images = BTreeMap::from([("current".to_string(), h.image_png.clone())]);
+        for (i, e) in examples.iter().enumerate() {
+            images.insert(format!("example_{i}"), e.image_png.clone());
+        }
+        let ctx = json!({
+            "tasks": self.tasks.tasks.iter()
+                .map(|t| json!({"name": t.name, "description": t.description}))
+                .collect::<Vec<_>>(),
+            "examples": examples.iter()
+                .map(|e| json!({"actions": texts(&e.actions), "task": e.task}))
+                .collect::<Vec<_>>(),
+            "actions": texts(&h.actions),
+        });
+        let message = self.prompts.render("task_estimation.j2", &ctx, &images)?;
+        let tasks = Arc::clone(&self.tasks);
+        let parse = move |raw: &str| parse_task(&tasks, raw);
+        let answer = self
+            .ask(Ask {
+                stage: stage::TASK_ESTIMATION,
+                message,
+                payload: SimPayload::TaskEstimation {
+                    actions: h.actions.clone(),
+                    truth: h.ground_truth.clone(),
+                },
+                schema: false,
+                max_tokens: 20,
+                parse: &parse,
+            })
+            .await;
+        Ok(match answer {
+            Ok(name) => (self.tasks.get(&name).ok(), Vec::new()),
+            Err(f) => (None, vec![f]),
+        })
+    }
+
+    /// State generation: regions, five concurrent block questions, JSON formatting.
+    async fn estimate_state(
+        &self,
+        h: &HandOver,
+    ) -> Result<(Option<State>, Vec<StageFailure>), PlannerError> {
+        let examples = self.pool.for_state(self.config.state_examples);
+        let mut images = BTreeMap::from([("current".to_string(), h.image_png.clone())]);
+        for (i, e) in examples.iter().enumerate() {
+            images.insert(format!("example_{i}"), e.image_png.clone());
+        }
+        let ctx = json!({
+            "examples": examples.iter()
+                .map(|e| json!({"state_json": e.current_state().map(State::to_json_pretty)}))
+                .collect::<Vec<_>>(),
+        });
+        let message = self.prompts.render("block_regions.j2", &ctx, &images)?;
+        let regions = match self
+            .ask(Ask {
+                stage: stage::BLOCK_REGIONS,
+                message,
+                payload: SimPayload::BlockRegions {
+                    truth: h.ground_truth.clone(),
+                },
+                schema: false,
+                max_tokens: 200,
+                parse: &parse_text,
+            })
+            .await
+        {
+            Ok(r) => r,
+            Err(f) => return Ok((None, vec![f])),
+        };
+
+        let current = BTreeMap::from([("current".to_string(), h.image_png.clone())]);
+        let mut questions = Vec::new();
+        for b in BlockId::ALL {
+            let ctx = json!({"regions": regions, "block": b.number()});
+            let message = self.prompts.render("block_question.j2", &ctx, &current)?;
+            questions.push(self.ask(Ask {
+                stage: stage::BLOCK_QUESTION,
+                message,
+                payload: SimPayload::BlockQuestion {
+                    block: b,
+                    regions: regions.clone(),
+                    truth: h.ground_truth.clone(),
+                },
+                schema: false,
+                max_tokens: 120,
+                parse: &parse_text,
+            }));
+        }
+        let answers = join_all(questions).await;
+        let mut failures = Vec::new();
+        let mut descriptions = Vec::new();
+        for a in answers {
+            match a {
+                Ok(d) => descriptions.push(d),
+                Err(f) => failures.push(f),
+            }
+        }
+        if !failures.is_empty() {
+            return Ok((None, failures));
+        }
+        let ctx = json!({
+            "regions": regions,
+            "blocks": descriptions.iter().enumerate()
+                .map(|(i, d)| json!({"block": i + 1, "description": d}))
+                .collect::<Vec<_>>(),
+        });
+        let message = self
+            .prompts
+            .render("state_format.j2", &ctx, &BTreeMap::new())?;
+        let history = h.actions.clone();
+        let parse = move |raw: &str| parse_state(raw, &history);
+        let state = self
+            .ask(Ask {
+                stage: stage::STATE_FORMAT,
+                message,
+                payload: SimPayload::StateFormat {
+                    descriptions,
+                    truth: h.ground_truth.clone(),
+                },
+                schema: true,
+                max_tokens: 600,
+                parse: &parse,
+            })
+            .await;
+        Ok(match state {
+            Ok(s) => (Some(s), Vec::new()),
+            Err(f) => (None, vec![f]),
+        })
+    }
+
+    /// Action prediction for `task` after `history` (text only).
+    async fn predict_actions(
+        &self,
+        h: &HandOver,
+        task: &Task,
+        history: &[StepAction],
+    ) -> Result<Result<Vec<StepAction>, StageFailure>, PlannerError> {
+        let examples = self.pool.for_task(&task.name, self.config.action_examples);
+        let ctx = json!({
+            "task": task.name,
+            "examples": examples.iter()
+                .map(|e| json!({"actions": texts(&e.actions), "remaining": texts(&e.remaining)}))
+                .collect::<Vec<_>>(),
+            "history": texts(history),
+        });
+        let message = self
+            .prompts
+            .render("action_prediction.j2", &ctx, &BTreeMap::new())?;
+        let parse = |raw: &str| {
+            let steps = parse_actions(raw)?;
+            if steps.is_empty() {
+                return Err(ParseError::Empty {
+                    raw: raw.to_string(),
+                });
+            }
+            Ok(steps)
+        };
+        Ok(self
+            .ask(Ask {
+                stage: stage::ACTION_PREDICTION,
+                message,
+                payload: SimPayload::ActionPrediction {
+                    task: task.name.clone(),
+                    history: history.to_vec(),
+                    given: h.actions.len(),
+                    truth: h.ground_truth.clone(),
+                },
+                schema: false,
+                max_tokens: 800,
+                parse: &parse,
+            })
+            .await)
+    }
+
+    /// One propagation step: the change in words, then the next state.
+    async fn propagate(
+        &self,
+        h: &HandOver,
+        task: &Task,
+        history: &[StepAction],
+        state: &State,
+        action: &StepAction,
+    ) -> Result<Result<(String, State), StageFailure>, PlannerError> {
+        let examples: Vec<serde_json::Value> = self
+            .pool
+            .for_task(&task.name, self.config.propagation_examples)
+            .iter()
+            .filter_map(|e| transition_example(e))
+            .collect();
+        let mut ctx = json!({
+            "task": task.name,
+            "examples": examples,
+            "history": texts(history),
+            "state_json": state.to_json_pretty(),
+            "action": action.to_string(),
+        });
+        let message = self
+            .prompts
+            .render("propagation_describe.j2", &ctx, &BTreeMap::new())?;
+        let description = match self
+            .ask(Ask {
+                stage: stage::PROPAGATION_DESCRIBE,
+                message,
+                payload: SimPayload::Propagation {
+                    history: history.to_vec(),
+                    state: *state,
+                    action: *action,
+                    description: None,
+                    truth: h.ground_truth.clone(),
+                },
+                schema: false,
+                max_tokens: 200,
+                parse: &parse_text,
+            })
+            .await
+        {
+            Ok(d) => d,
+            Err(f) => return Ok(Err(f)),
+        };
+        ctx["description"] = json!(description);
+        let message = self
+            .prompts
+            .render("propagation_state.j2", &ctx, &BTreeMap::new())?;
+        let mut after: Vec<StepAction> = history.to_vec();
+        after.push(*action);
+        let parse = move |raw: &str| parse_state(raw, &after);
+        let next = self
+            .ask(Ask {
+                stage: stage::PROPAGATION_STATE,
+                message,
+                payload: SimPayload::Propagation {
+                    history: history.to_vec(),
+                    state: *state,
+                    action: *action,
+                    description: Some(description.clone()),
+                    truth: h.ground_truth.clone(),
+                },
+                schema: true,
+                max_tokens: 600,
+                parse: &parse,
+            })
+            .await;
+        Ok(next.map(|s| (description, s)))
+    }
+
+    /// One query with re-asks. The rejected answer and the validation error are appended
+    /// to the conversation for each re-ask.
+    async fn ask<T: Serialize>(&self, q: Ask<'_, T>) -> Result<T, StageFailure> {
+        let payload: Payload = Arc::new(q.payload);
+        let mut messages = vec![q.message];
+        let mut attempts = 0;
+        loop {
+            attempts += 1;
+            let mut req = ChatRequest::new(q.stage, messages.clone())
+                .with_n(self.config.n)
+                .with_logprobs(true)
+                .with_max_tokens(q.max_tokens)
+                .with_payload(Arc::clone(&payload));
+            if let Some(t) = self.config.temperature {
+                req = req.with_temperature(t);
+            }
+            if q.schema {
+                req = req.with_json_schema("state", schema::state_schema());
+            }
+            let parse = q.parse;
+            let normalise = |t: &str| parse(t).ok().and_then(|v| serde_json::to_string(&v).ok());
+            let completion = match self.runner.run_with(&req, &normalise).await {
+                Ok(c) => c,
+                Err(e) => {
+                    return Err(StageFailure {
+                        stage: q.stage.to_string(),
+                        error: e.to_string(),
+                        raw_output: None,
+                        attempts,
+                    });
+                }
+            };
+            match parse(&completion.text) {
+                Ok(v) => return Ok(v),
+                Err(e) if attempts <= self.config.reask => {
+                    messages.push(Message::assistant(completion.text.clone()));
+                    messages.push(Message::user(format!(
+                        "Your answer was rejected: {e}. Answer again, in exactly the requested format."
+                    )));
+                }
+                Err(e) => {
+                    return Err(StageFailure {
+                        stage: q.stage.to_string(),
+                        error: e.to_string(),
+                        raw_output: Some(e.raw().to_string()),
+                        attempts,
+                    });
+                }
+            }
+        }
+    }
+}
+
+fn texts(steps: &[StepAction]) -> Vec<String> {
+    steps.iter().map(ToString::to_string).collect()
+}
+
+fn transition_example(e: &Example) -> Option<serde_json::Value> {
+    let (history, before, action, after) = e.first_transition()?;
+    Some(json!({
+        "history": texts(&history),
+        "state_json": before.to_json_pretty(),
+        "action": action.to_string(),
+        "description": describe_change(&before, &after),
+        "next_json": after.to_json_pretty(),
+    }))
+}
+
+fn pool_digest(pool: &ExamplePool) -> String {
+    use sha2::{Digest, Sha256};
+    let mut h = Sha256::new();
+    for e in &pool.examples {
+        h.update(e.id.as_bytes());
+        h.update(b"\0");
+        h.update(e.task.as_bytes());
+        h.update(b"\0");
+        h.update(e.actions.len().to_le_bytes());
+        h.update(e.remaining.len().to_le_bytes());
+    }
+    format!(
+        "{} examples, {}",
+        pool.examples.len(),
+        &hex::encode(h.finalize())[..12]
+    )
+}

@@ -1,0 +1,70 @@
+//! What a planner returns.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use step_world::{AssistanceParams, State, StepAction};
+
+/// One rollout: what was predicted and what was kept (SPEC §4.5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RolloutTrace {
+    /// The history the action prediction was given (`A_1 .. A_l`), as a length.
+    pub history_len: usize,
+    /// The predicted actions, all of them.
+    pub predicted: Vec<StepAction>,
+    /// The current state then the propagated states (fewer than `predicted + 1` when
+    /// propagation stopped early at `d_T = 0` or failed).
+    pub states: Vec<State>,
+    /// The natural-language change descriptions of the propagation chain.
+    pub descriptions: Vec<String>,
+    /// `d_T` of `states`.
+    pub d_t: Vec<u32>,
+    /// How many predicted actions were kept (up to the first minimum of `d_T`).
+    pub kept: usize,
+    /// Whether propagation stopped at a state with `d_T = 0` before the last action.
+    pub stopped_early: bool,
+}
+
+/// A stage whose answer was rejected (after the re-asks) or whose call failed. Recorded
+/// as such: nothing is substituted for it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageFailure {
+    /// The stage (`task_estimation`, `state_format`, …).
+    pub stage: String,
+    /// The validation or model error.
+    pub error: String,
+    /// The last raw model output, if there was one.
+    pub raw_output: Option<String>,
+    /// Model calls made for this stage (1 + re-asks).
+    pub attempts: u32,
+}
+
+/// The output of one planner run on one hand-over.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanResult {
+    /// `step`, `baseline` or `oracle`.
+    pub method: String,
+    /// The estimated task (None if task estimation failed).
+    pub task: Option<String>,
+    /// The estimated current state `S_k` (None for the baseline or on failure).
+    pub state: Option<State>,
+    /// The returned actions `A_{k+1} .. A_l`.
+    pub steps: Vec<StepAction>,
+    /// The states `S_k .. S_l` (empty for the baseline).
+    pub states: Vec<State>,
+    /// Assistance parameters per step: from `outcomes(S_{j-1}, A_j)` matching `S_j`
+    /// exactly on the five blocks; None when none matches (flagged) or no state exists.
+    pub params: Vec<Option<AssistanceParams>>,
+    /// Indices into `steps` of actions whose predicted next state no outcome reaches.
+    pub flags: Vec<usize>,
+    /// `d_T` of `states` under the estimated task.
+    pub d_t: Vec<u32>,
+    /// One trace per rollout.
+    pub rollouts: Vec<RolloutTrace>,
+    /// Stages that failed.
+    pub failures: Vec<StageFailure>,
+    /// Every option that changes outputs, by name.
+    pub options: BTreeMap<String, String>,
+    /// Who made the figures: the model id, `simulated model`, or `oracle`.
+    pub label: String,
+}

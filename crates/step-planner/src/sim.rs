@@ -1,0 +1,568 @@
+//! `sim` **[ext]**: a simulated model behind the [`ChatModel`] trait (SPEC §5).
+//!
+//! It never reads the prompt text. Each request carries, in memory, the stage's typed
+//! inputs ([`SimPayload`], attached by the `llm` stages together with the instance's
+//! [`GroundTruth`]); the model answers from the world rules and the ground truth, in the
+//! text form an LLM would use (a task name, `key: value` lines, a fenced JSON state,
+//! numbered step lines, sentences), with the seeded error profile [`SimProfile`]. Offline
+//! runs therefore exercise the real prompts, parsers, re-asks, sampling, cache and
+//! scheduling; only the answers are simulated. Results made with it are labelled
+//! `simulated model` and must never be reported as an LLM result.
+//!
+//! Determinism: every sample's RNG is seeded from (seed, stage, sha256 of the request
+//! body, sample index), so the same request gets the same answer under the same seed, and
+//! a re-ask (whose body includes the rejected answer) gets a fresh draw. The model id is
+//! `sim-seed<seed>` (plus `-p<hash>` for a non-default profile), so cached answers are
+//! never reused across seeds or profiles.
+
+use std::sync::Arc;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+use step_llm::{
+    Capabilities, ChatModel, ChatRequest, ChatResponse, Choice, LlmError, ModelId, Usage,
+    async_trait, canonical_json,
+};
+use step_world::solver::{SolveOptions, solve};
+use step_world::{
+    ArmAction, BlockId, BlockState, Location, Orientation, SpecificLocation, State, StepAction,
+    TaskSet, TopFace, outcomes,
+};
+
+use crate::describe::{block_lines, describe_change};
+use crate::input::GroundTruth;
+use crate::pipeline::stage;
+
+/// The pseudo-endpoint of the simulated model.
+pub const SIM_ENDPOINT: &str = "local:sim";
+
+/// The typed inputs of one request, for the simulated model.
+#[derive(Debug, Clone)]
+pub enum SimPayload {
+    /// Task estimation.
+    TaskEstimation {
+        /// `A_1 .. A_k`.
+        actions: Vec<StepAction>,
+        /// The instance's ground truth.
+        truth: Option<Arc<GroundTruth>>,
+    },
+    /// State generation (a): block regions.
+    BlockRegions {
+        /// The instance's ground truth.
+        truth: Option<Arc<GroundTruth>>,
+    },
+    /// State generation (b): one block.
+    BlockQuestion {
+        /// The block asked about.
+        block: BlockId,
+        /// The regions answer.
+        regions: String,
+        /// The instance's ground truth.
+        truth: Option<Arc<GroundTruth>>,
+    },
+    /// State generation (c): the JSON state from the five block answers.
+    StateFormat {
+        /// The five block answers, block 1 first.
+        descriptions: Vec<String>,
+        /// The instance's ground truth.
+        truth: Option<Arc<GroundTruth>>,
+    },
+    /// Action prediction.
+    ActionPrediction {
+        /// The estimated task.
+        task: String,
+        /// `A_1 .. A_l` (the hand-over actions first).
+        history: Vec<StepAction>,
+        /// `k`: how many of `history` were handed over (the rest were predicted).
+        given: usize,
+        /// The instance's ground truth.
+        truth: Option<Arc<GroundTruth>>,
+    },
+    /// State propagation: `description: None` asks for the change in words, `Some`
+    /// for the next JSON state.
+    Propagation {
+        /// `A_1 .. A_{j-1}`.
+        history: Vec<StepAction>,
+        /// `S_{j-1}` (predicted).
+        state: State,
+        /// `A_j`.
+        action: StepAction,
+        /// The change description (second query only).
+        description: Option<String>,
+        /// The instance's ground truth.
+        truth: Option<Arc<GroundTruth>>,
+    },
+}
+
+impl SimPayload {
+    fn truth(&self) -> Option<&GroundTruth> {
+        match self {
+            Self::TaskEstimation { truth, .. }
+            | Self::BlockRegions { truth }
+            | Self::BlockQuestion { truth, .. }
+            | Self::StateFormat { truth, .. }
+            | Self::ActionPrediction { truth, .. }
+            | Self::Propagation { truth, .. } => truth.as_deref(),
+        }
+    }
+}
+
+/// The simulated model's error profile. Probabilities are per event; the defaults aim
+/// at the paper's qualitative picture (GPT-4o, §V), not at its exact numbers.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SimProfile {
+    /// Probability of a wrong task at 0 % completion (default 0.40: few blocks are
+    /// placed and most structures share their first placements, so the task is often
+    /// ambiguous).
+    pub task_error_start: f64,
+    /// … at 100 % completion, linear in between (default 0.10: the structure is
+    /// discernible, but occlusion and operator noise remain).
+    pub task_error_end: f64,
+    /// Per attribute of each block in the block question (default 0.04: about 0.8 of 20
+    /// attributes wrong per state, the order of the paper's current-state error).
+    pub attribute_error: f64,
+    /// Per predicted step: an extra, hallucinated step is inserted before it (0.05).
+    pub hallucinate: f64,
+    /// Per predicted step: the step is left out (0.05).
+    pub skip: f64,
+    /// Per predicted step: swapped with the next (0.05: short-range order errors).
+    pub reorder: f64,
+    /// Per plan: 1–3 extra steps appended (0.30: LLM plans run long; the paper's baseline
+    /// plans were ~3 actions longer than STEP's truncated ones).
+    pub overrun: f64,
+    /// Per propagated state: one attribute of a moved block drifts from the rules (0.05).
+    pub drift: f64,
+    /// Per request: every sample is malformed (0.03: exercises the re-ask path).
+    pub malformed: f64,
+    /// Log-probability penalty per injected error (0.8), so max-logprob selection
+    /// prefers cleaner samples; plus uniform noise in `0..logprob_noise` (2.0) so it
+    /// does not always find them — a model's confidence is only loosely calibrated.
+    pub error_logprob: f64,
+    /// See `error_logprob`.
+    pub logprob_noise: f64,
+}
+
+impl Default for SimProfile {
+    fn default() -> Self {
+        Self {
+            task_error_start: 0.40,
+            task_error_end: 0.10,
+            attribute_error: 0.04,
+            hallucinate: 0.05,
+            skip: 0.05,
+            reorder: 0.05,
+            overrun: 0.30,
+            drift: 0.05,
+            malformed: 0.03,
+            error_logprob: 0.8,
+            logprob_noise: 2.0,
+        }
+    }
+}
+
+impl SimProfile {
+    /// A profile that makes no errors (for tests of the pipeline's plumbing).
+    pub fn perfect() -> Self {
+        Self {
+            task_error_start: 0.0,
+            task_error_end: 0.0,
+            attribute_error: 0.0,
+            hallucinate: 0.0,
+            skip: 0.0,
+            reorder: 0.0,
+            overrun: 0.0,
+            drift: 0.0,
+            malformed: 0.0,
+            error_logprob: 0.8,
+            logprob_noise: 2.0,
+        }
+    }
+
+    fn digest(&self) -> String {
+        let text = serde_json::to_string(self).unwrap_or_default();
+        hex::encode(Sha256::digest(text.as_bytes()))
+            .get(..8)
+            .unwrap_or("")
+            .to_string()
+    }
+}
+
+/// The simulated model.
+pub struct SimModel {
+    seed: u64,
+    profile: SimProfile,
+    tasks: Arc<TaskSet>,
+}
+
+/// The refusal message for a request without ground truth.
+pub const NEEDS_INSTANCE: &str = "the simulated model needs a dataset instance; use --model oracle or a real model for your own image";
+
+impl SimModel {
+    /// A simulated model with `seed` and `profile` over `tasks`.
+    pub fn new(seed: u64, profile: SimProfile, tasks: Arc<TaskSet>) -> Self {
+        Self {
+            seed,
+            profile,
+            tasks,
+        }
+    }
+
+    fn refuse(&self, what: String) -> LlmError {
+        LlmError::Unsupported {
+            model: self.id().model,
+            what,
+        }
+    }
+
+    fn rng(&self, stage: &str, body: &str, index: u64) -> ChaCha8Rng {
+        let mut h = Sha256::new();
+        h.update(self.seed.to_le_bytes());
+        h.update(stage.as_bytes());
+        h.update(b"\0");
+        h.update(body.as_bytes());
+        h.update(index.to_le_bytes());
+        let d = h.finalize();
+        let mut seed = [0u8; 32];
+        seed.copy_from_slice(&d);
+        ChaCha8Rng::from_seed(seed)
+    }
+
+    /// One sample: (text, number of injected errors).
+    fn sample(&self, p: &SimPayload, truth: &GroundTruth, rng: &mut ChaCha8Rng) -> (String, u32) {
+        let pr = &self.profile;
+        match p {
+            SimPayload::TaskEstimation { .. } => {
+                let c = truth.completion.clamp(0.0, 1.0);
+                let p_err = pr.task_error_start + (pr.task_error_end - pr.task_error_start) * c;
+                let others: Vec<&str> = self
+                    .tasks
+                    .names()
+                    .into_iter()
+                    .filter(|n| !n.eq_ignore_ascii_case(&truth.task))
+                    .collect();
+                if rng.random_bool(p_err.clamp(0.0, 1.0)) && !others.is_empty() {
+                    let i = rng.random_range(0..others.len());
+                    (others.get(i).copied().unwrap_or_default().to_string(), 1)
+                } else {
+                    (truth.task.clone(), 0)
+                }
+            }
+            SimPayload::BlockRegions { .. } => (regions_text(&truth.state), 0),
+            SimPayload::BlockQuestion { block, .. } => {
+                let mut bs = *truth.state.block(*block);
+                let errors = perturb(&mut bs, pr.attribute_error, rng);
+                (block_lines(&bs), errors)
+            }
+            SimPayload::StateFormat { descriptions, .. } => {
+                let mut obj = serde_json::Map::new();
+                for (i, d) in descriptions.iter().enumerate() {
+                    let field = |k: &str| -> String {
+                        d.lines()
+                            .filter_map(|l| l.split_once(':'))
+                            .find(|(key, _)| key.trim().eq_ignore_ascii_case(k))
+                            .map(|(_, v)| v.trim().to_string())
+                            .unwrap_or_else(|| "NA".to_string())
+                    };
+                    obj.insert(
+                        format!("block {}", i + 1),
+                        serde_json::json!({
+                            "location": field("location"),
+                            "orientation": field("orientation"),
+                            "top_face": field("top_face"),
+                            "specific_location": field("specific_location"),
+                        }),
+                    );
+                }
+                let json = serde_json::to_string_pretty(&obj).unwrap_or_default();
+                (format!("```json\n{json}\n```"), 0)
+            }
+            SimPayload::ActionPrediction {
+                task,
+                history,
+                given,
+                ..
+            } => {
+                let (plan, mut errors) = self.plan(truth, task, history, *given);
+                let mut steps = Vec::new();
+                let mut i = 0;
+                while let Some(&s) = plan.get(i) {
+                    if rng.random_bool(pr.hallucinate) {
+                        steps.push(random_step(rng));
+                        errors += 1;
+                    }
+                    if rng.random_bool(pr.skip) {
+                        errors += 1;
+                    } else if rng.random_bool(pr.reorder) && plan.get(i + 1).is_some() {
+                        if let Some(&next) = plan.get(i + 1) {
+                            steps.push(next);
+                            steps.push(s);
+                            errors += 1;
+                            i += 1;
+                        }
+                    } else {
+                        steps.push(s);
+                    }
+                    i += 1;
+                }
+                if rng.random_bool(pr.overrun) {
+                    for _ in 0..rng.random_range(1..=3) {
+                        steps.push(random_step(rng));
+                    }
+                    errors += 1;
+                }
+                if steps.is_empty() {
+                    steps.push(StepAction::IDLE);
+                }
+                let text = steps
+                    .iter()
+                    .enumerate()
+                    .map(|(i, s)| format!("{}. {s}", i + 1))
+                    .collect::<Vec<_>>()
+                    .join("\n");
+                (text, errors)
+            }
+            SimPayload::Propagation {
+                state,
+                action,
+                description,
+                ..
+            } => {
+                let next = self.rule_outcome(truth, state, action);
+                match (description, next) {
+                    (None, Some(n)) => (describe_change(state, &n), 0),
+                    (None, None) => (
+                        format!("`{action}` cannot be executed in this state; nothing changes."),
+                        1,
+                    ),
+                    (Some(_), n) => {
+                        let mut n = n.unwrap_or(*state);
+                        let mut errors = 0;
+                        if rng.random_bool(pr.drift) {
+                            let moved: Vec<BlockId> = BlockId::ALL
+                                .into_iter()
+                                .filter(|b| n.block(*b) != state.block(*b))
+                                .collect();
+                            let pool = if moved.is_empty() {
+                                BlockId::ALL.to_vec()
+                            } else {
+                                moved
+                            };
+                            if let Some(&b) = pool.get(rng.random_range(0..pool.len())) {
+                                errors += perturb(n.block_mut(b), 0.25, rng).max(1);
+                            }
+                        }
+                        (format!("```json\n{}\n```", n.to_json_pretty()), errors)
+                    }
+                }
+            }
+        }
+    }
+
+    /// The next state by the rules: of the outcomes of `action`, the one closest to the
+    /// true task's goal (first on ties). None if the action is not executable.
+    fn rule_outcome(
+        &self,
+        truth: &GroundTruth,
+        state: &State,
+        action: &StepAction,
+    ) -> Option<State> {
+        let goal = self.tasks.get(&truth.task).ok();
+        let outs = outcomes(state, action);
+        let mut best: Option<(u32, State)> = None;
+        for (_, s) in outs {
+            let d = goal.map_or(0, |g| g.distance(&s));
+            if best.as_ref().is_none_or(|(bd, _)| d < *bd) {
+                best = Some((d, s));
+            }
+        }
+        best.map(|(_, s)| s)
+    }
+
+    /// The error-free plan for `task` after `history`: the recorded remaining actions
+    /// when nothing has been predicted yet and the task is the true one; else the
+    /// symbolic planner's plan from the believed state (the true `S_k` advanced through
+    /// the predicted history by the rules). Returns (plan, errors already in it).
+    fn plan(
+        &self,
+        truth: &GroundTruth,
+        task: &str,
+        history: &[StepAction],
+        given: usize,
+    ) -> (Vec<StepAction>, u32) {
+        let extra = history.get(given..).unwrap_or(&[]);
+        if extra.is_empty() && task.eq_ignore_ascii_case(&truth.task) {
+            return (truth.remaining.clone(), 0);
+        }
+        let Ok(t) = self.tasks.get(task) else {
+            return (Vec::new(), 1);
+        };
+        let mut state = truth.state;
+        for step in extra {
+            let next = outcomes(&state, step)
+                .into_iter()
+                .min_by_key(|(_, s)| t.distance(s))
+                .map(|(_, s)| s);
+            match next {
+                Some(n) => state = n,
+                None => break,
+            }
+        }
+        let opts = SolveOptions {
+            max_expansions: 60_000,
+            ..SolveOptions::default()
+        };
+        match solve(&state, &t.relabeled, &opts) {
+            Ok(plan) => (plan.steps, 0),
+            Err(_) => (Vec::new(), 1),
+        }
+    }
+}
+
+fn regions_text(s: &State) -> String {
+    const REGIONS: [&str; 9] = [
+        "center left",
+        "bottom center",
+        "center right",
+        "top left",
+        "top right",
+        "center",
+        "bottom left",
+        "bottom right",
+        "top center",
+    ];
+    let mut lines = Vec::new();
+    for (b, bs) in s.iter() {
+        let r = match bs.location {
+            Location::Gripper(side) => format!("in the {side} gripper"),
+            Location::Table => REGIONS
+                .get(b.index())
+                .copied()
+                .unwrap_or("center")
+                .to_string(),
+            Location::On(_) => "center, on the structure".to_string(),
+        };
+        lines.push(format!("block {b}: {r}"));
+    }
+    lines.join("\n")
+}
+
+/// Replaces each attribute with probability `p` by a different valid value; returns the
+/// number of changed attributes.
+fn perturb(bs: &mut BlockState, p: f64, rng: &mut ChaCha8Rng) -> u32 {
+    let mut errors = 0;
+    if rng.random_bool(p) {
+        let all: Vec<Location> = Location::all()
+            .into_iter()
+            .filter(|l| *l != bs.location)
+            .collect();
+        if let Some(&l) = all.get(rng.random_range(0..all.len().max(1))) {
+            bs.location = l;
+            errors += 1;
+        }
+    }
+    if rng.random_bool(p) {
+        bs.orientation = pick_other(Orientation::ALL, bs.orientation, rng);
+        errors += 1;
+    }
+    if rng.random_bool(p) {
+        bs.top_face = pick_other(TopFace::ALL, bs.top_face, rng);
+        errors += 1;
+    }
+    if rng.random_bool(p) {
+        bs.specific_location = pick_other(SpecificLocation::ALL, bs.specific_location, rng);
+        errors += 1;
+    }
+    errors
+}
+
+fn pick_other<T: Copy + PartialEq>(all: &[T], current: T, rng: &mut ChaCha8Rng) -> T {
+    let others: Vec<T> = all.iter().copied().filter(|v| *v != current).collect();
+    others
+        .get(rng.random_range(0..others.len().max(1)))
+        .copied()
+        .unwrap_or(current)
+}
+
+fn random_step(rng: &mut ChaCha8Rng) -> StepAction {
+    let all = ArmAction::all();
+    let a = all
+        .get(rng.random_range(0..all.len()))
+        .copied()
+        .unwrap_or(ArmAction::Idle);
+    if rng.random_bool(0.5) {
+        StepAction::new(a, ArmAction::Idle)
+    } else {
+        StepAction::new(ArmAction::Idle, a)
+    }
+}
+
+fn malformed(stage_name: &str, rng: &mut ChaCha8Rng) -> String {
+    match stage_name {
+        stage::TASK_ESTIMATION => "The operator seems to be building a tower of some kind.".into(),
+        stage::STATE_FORMAT | stage::PROPAGATION_STATE => {
+            let n = rng.random_range(1..=5);
+            format!("{{\"block {n}\": {{\"location\": \"table\", \"orientation\": \"upright\"")
+        }
+        stage::ACTION_PREDICTION => "1. Left: Grab block 2 | Right: Idle\n2. Then stack it.".into(),
+        _ => String::new(),
+    }
+}
+
+#[async_trait]
+impl ChatModel for SimModel {
+    async fn chat(&self, req: &ChatRequest) -> Result<ChatResponse, LlmError> {
+        let payload = req.payload_as::<SimPayload>().ok_or_else(|| {
+            self.refuse(format!(
+                "requests without the STEP stage inputs (stage `{}`): {NEEDS_INSTANCE}",
+                req.stage
+            ))
+        })?;
+        let truth = payload.truth().ok_or_else(|| {
+            self.refuse(format!("requests without ground truth: {NEEDS_INSTANCE}"))
+        })?;
+        let body = canonical_json(&self.request_body(req)?);
+        let body_hash = hex::encode(Sha256::digest(body.as_bytes()));
+        let mut request_rng = self.rng(&req.stage, &body_hash, u64::MAX);
+        let all_malformed = request_rng.random_bool(self.profile.malformed);
+        let mut choices = Vec::new();
+        let mut completion_chars = 0;
+        for i in 0..req.n.max(1) {
+            let mut rng = self.rng(&req.stage, &body_hash, u64::from(i));
+            let (text, errors) = if all_malformed {
+                (malformed(&req.stage, &mut rng), 3)
+            } else {
+                self.sample(payload, truth, &mut rng)
+            };
+            let tokens = (text.len() / 4).max(1);
+            let total = -(0.02 * tokens as f64)
+                - self.profile.error_logprob * f64::from(errors)
+                - rng.random_range(0.0..self.profile.logprob_noise.max(1e-9));
+            // Spread the total evenly over the tokens.
+            let logprobs = vec![total / tokens as f64; tokens];
+            completion_chars += text.len();
+            choices.push(Choice::with_logprobs(text, logprobs));
+        }
+        let prompt_chars: usize = req.messages.iter().map(|m| m.joined_text().len()).sum();
+        let mut resp = ChatResponse::from_choices(choices);
+        resp.usage = Usage {
+            prompt_tokens: (prompt_chars / 4) as u64,
+            completion_tokens: (completion_chars / 4) as u64,
+        };
+        Ok(resp)
+    }
+
+    fn capabilities(&self) -> Capabilities {
+        Capabilities::ALL
+    }
+
+    fn id(&self) -> ModelId {
+        let model = if self.profile == SimProfile::default() {
+            format!("sim-seed{}", self.seed)
+        } else {
+            format!("sim-seed{}-p{}", self.seed, self.profile.digest())
+        };
+        ModelId::new(model, SIM_ENDPOINT)
+    }
+}
