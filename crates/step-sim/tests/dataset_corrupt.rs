@@ -337,7 +337,7 @@ fn a_minimal_user_recording_loads_with_params_inferred() {
     std::fs::write(
         d.path().join("dataset.json"),
         r#"{"format": "step-dataset/1",
-            "tasks": [{"name": "Stacking", "instances": 1}],
+            "tasks": [{"name": "stacking", "instances": 1}],
             "operators": [{"id": "alice"}, {"id": "bob"}],
             "example_pool": {"rule": "alice's recordings are examples", "operators": ["alice"]}}"#,
     )
@@ -369,6 +369,10 @@ fn a_minimal_user_recording_loads_with_params_inferred() {
     let ds = Dataset::load(d.path()).unwrap();
     let inst = &ds.instances[0];
     assert_eq!(inst.task, "Stacking");
+    assert_eq!(
+        ds.meta.tasks[0].name, "Stacking",
+        "task names are stored as the task set spells them"
+    );
     assert_eq!(inst.len(), 12);
     assert_eq!(inst.params.len(), 12);
     assert_eq!(ds.evaluated().count(), 1);

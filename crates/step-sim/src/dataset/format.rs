@@ -88,6 +88,37 @@ pub(crate) fn read_meta(dir: &Path, tasks: &TaskSet) -> Result<DatasetMeta, Data
     parse_meta(&text, tasks)
 }
 
+/// The fields of `dataset.json`.
+const META_FIELDS: [&str; 7] = [
+    "format",
+    "generator",
+    "counts",
+    "tasks",
+    "operators",
+    "example_pool",
+    "image_size",
+];
+
+/// One top-level field of `dataset.json`, typed; `None` when absent or null.
+fn meta_field<T: serde::de::DeserializeOwned>(
+    obj: &Map<String, Value>,
+    name: &str,
+) -> Result<Option<T>, DatasetError> {
+    match get(obj, name) {
+        None => Ok(None),
+        Some(v) => serde_json::from_value(v.clone())
+            .map(Some)
+            .map_err(|e| DatasetError::Field {
+                file: META_FILE.into(),
+                line: 1,
+                field: name.into(),
+                message: e.to_string(),
+            }),
+    }
+}
+
+/// Parse and validate `dataset.json` field by field, so a bad value names its field. Task
+/// names are matched ignoring case and spacing and stored as the task set spells them.
 pub(crate) fn parse_meta(text: &str, tasks: &TaskSet) -> Result<DatasetMeta, DatasetError> {
     let err = |line: usize, field: &str, message: String| DatasetError::Field {
         file: META_FILE.into(),
@@ -99,57 +130,31 @@ pub(crate) fn parse_meta(text: &str, tasks: &TaskSet) -> Result<DatasetMeta, Dat
     let obj = value
         .as_object()
         .ok_or_else(|| err(1, "-", "dataset.json must be a JSON object".into()))?;
-    // Field by field, so a bad value names its field.
-    for key in obj.keys() {
-        if ![
-            "format",
-            "generator",
-            "counts",
-            "tasks",
-            "operators",
-            "example_pool",
-            "image_size",
-        ]
-        .contains(&key.as_str())
-        {
-            return Err(err(1, key, "unknown field".into()));
-        }
-    }
-    fn typed<T: serde::de::DeserializeOwned>(
-        obj: &Map<String, Value>,
-        name: &str,
-    ) -> Result<Option<T>, DatasetError> {
-        match obj.get(name).filter(|v| !v.is_null()) {
-            None => Ok(None),
-            Some(v) => {
-                serde_json::from_value(v.clone())
-                    .map(Some)
-                    .map_err(|e| DatasetError::Field {
-                        file: META_FILE.into(),
-                        line: 1,
-                        field: name.into(),
-                        message: e.to_string(),
-                    })
-            }
-        }
+    if let Some(key) = obj.keys().find(|k| !META_FIELDS.contains(&k.as_str())) {
+        return Err(err(
+            1,
+            key,
+            format!("unknown field (known: {})", META_FIELDS.join(", ")),
+        ));
     }
     let required = |name: &str| err(1, name, "missing".into());
-    let format: String = typed(obj, "format")?
+    let format: String = meta_field(obj, "format")?
         .ok_or_else(|| err(1, "format", format!("missing; expected \"{FORMAT}\"")))?;
     if format != FORMAT {
         return Err(err(1, "format", format!("`{format}` is not `{FORMAT}`")));
     }
     let meta = DatasetMeta {
         format,
-        generator: typed(obj, "generator")?,
-        counts: typed(obj, "counts")?,
-        tasks: typed(obj, "tasks")?.ok_or_else(|| required("tasks"))?,
-        operators: typed(obj, "operators")?.ok_or_else(|| required("operators"))?,
-        example_pool: typed(obj, "example_pool")?.ok_or_else(|| required("example_pool"))?,
-        image_size: typed(obj, "image_size")?,
+        generator: meta_field(obj, "generator")?,
+        counts: meta_field(obj, "counts")?,
+        tasks: meta_field(obj, "tasks")?.ok_or_else(|| required("tasks"))?,
+        operators: meta_field(obj, "operators")?.ok_or_else(|| required("operators"))?,
+        example_pool: meta_field(obj, "example_pool")?.ok_or_else(|| required("example_pool"))?,
+        image_size: meta_field(obj, "image_size")?,
     };
-    for (i, t) in meta.tasks.iter().enumerate() {
-        known_task(tasks, &t.name).map_err(|m| err(1, &format!("tasks[{i}].name"), m))?;
+    let mut meta = meta;
+    for (i, t) in meta.tasks.iter_mut().enumerate() {
+        t.name = known_task(tasks, &t.name).map_err(|m| err(1, &format!("tasks[{i}].name"), m))?;
     }
     let mut ids = BTreeSet::new();
     for (i, o) in meta.operators.iter().enumerate() {
