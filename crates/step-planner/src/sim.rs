@@ -25,10 +25,10 @@ use step_llm::{
     Capabilities, ChatModel, ChatRequest, ChatResponse, Choice, LlmError, ModelId, Usage,
     async_trait, canonical_json,
 };
-use step_world::solver::{SolveOptions, solve};
+use step_world::solver::{ArmUse, SolveOptions, lower_bound, solve};
 use step_world::{
     ArmAction, BlockId, BlockState, Location, Orientation, SpecificLocation, State, StepAction,
-    TaskSet, TopFace, outcomes,
+    Task, TaskSet, TopFace, outcomes,
 };
 
 use crate::describe::{block_lines, describe_change};
@@ -360,24 +360,18 @@ impl SimModel {
         }
     }
 
-    /// The next state by the rules: of the outcomes of `action`, the one closest to the
-    /// true task's goal (first on ties). None if the action is not executable.
+    /// The next state by the rules: of the outcomes of `action`, the one an optimal
+    /// builder of the true task would pick — smallest admissible lower bound on the steps
+    /// left ([`step_world::solver::lower_bound`]), then smallest `d_T`, then the first.
+    /// None if the action is not executable.
     fn rule_outcome(
         &self,
         truth: &GroundTruth,
         state: &State,
         action: &StepAction,
     ) -> Option<State> {
-        let goal = self.tasks.get(&truth.task).ok();
-        let outs = outcomes(state, action);
-        let mut best: Option<(u32, State)> = None;
-        for (_, s) in outs {
-            let d = goal.map_or(0, |g| g.distance(&s));
-            if best.as_ref().is_none_or(|(bd, _)| d < *bd) {
-                best = Some((d, s));
-            }
-        }
-        best.map(|(_, s)| s)
+        let task = self.tasks.get(&truth.task).ok()?;
+        best_outcome(task, state, action)
     }
 
     /// The error-free plan for `task` after `history`: the recorded remaining actions
@@ -400,11 +394,7 @@ impl SimModel {
         };
         let mut state = truth.state;
         for step in extra {
-            let next = outcomes(&state, step)
-                .into_iter()
-                .min_by_key(|(_, s)| t.distance(s))
-                .map(|(_, s)| s);
-            match next {
+            match best_outcome(t, &state, step) {
                 Some(n) => state = n,
                 None => break,
             }
@@ -418,6 +408,19 @@ impl SimModel {
             Err(_) => (Vec::new(), 1),
         }
     }
+}
+
+/// The outcome of `action` closest to `task`'s goal: (lower bound, `d_T`), first on ties.
+fn best_outcome(task: &Task, state: &State, action: &StepAction) -> Option<State> {
+    outcomes(state, action)
+        .into_iter()
+        .map(|(_, s)| s)
+        .min_by_key(|s| {
+            (
+                lower_bound(s, &task.relabeled, ArmUse::Two).unwrap_or(u32::MAX),
+                task.distance(s),
+            )
+        })
 }
 
 fn regions_text(s: &State) -> String {

@@ -1,0 +1,99 @@
+//! Rendered prompts, snapshot-tested: a prompt change shows up as a reviewed diff.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+mod common;
+
+use std::collections::BTreeMap;
+
+use common::*;
+use serde_json::json;
+use step_planner::Prompts;
+use step_planner::prompts::{TEMPLATE_NAMES, message_preview};
+
+fn images(n: usize) -> BTreeMap<String, Vec<u8>> {
+    let mut m = BTreeMap::from([("current".to_string(), vec![1u8; 10])]);
+    for i in 0..n {
+        m.insert(format!("example_{i}"), vec![2u8; 20 + i]);
+    }
+    m
+}
+
+/// Every query through the pipeline, with its requests captured from a scripted model.
+#[tokio::test]
+async fn every_query_as_sent() {
+    let ts = tasks();
+    let h = handover(&ts, "Bridge", 4);
+    let truth = h.ground_truth.clone().unwrap();
+    let (_, states) = sequence(&ts, "Bridge");
+    let model = std::sync::Arc::new(oracle_script(&h, truth.remaining[..1].to_vec(), states));
+    let (p, _) = pipeline(
+        model.clone(),
+        step_planner::PipelineConfig {
+            n: 1,
+            max_rollouts: 1,
+            task_examples: 2,
+            action_examples: 1,
+            propagation_examples: 1,
+            ..Default::default()
+        },
+    );
+    p.run_step(&h).await.unwrap();
+    let mut seen = BTreeMap::new();
+    for r in model.requests() {
+        // one of each stage (the first block question)
+        seen.entry(r.stage.clone()).or_insert(r);
+    }
+    assert_eq!(seen.len(), 7, "{:?}", seen.keys());
+    for (stage, r) in seen {
+        assert_eq!(r.messages.len(), 1);
+        let text = message_preview(&r.messages[0]);
+        let schema = r.json_schema.as_ref().map(|s| s.name.clone());
+        insta::assert_snapshot!(
+            stage.clone(),
+            format!("json_schema: {schema:?}\n---\n{text}")
+        );
+    }
+}
+
+#[test]
+fn images_become_parts_in_place() {
+    let p = Prompts::builtin().unwrap();
+    let ctx = json!({"examples": [{"state_json": "{}"}]});
+    let m = p.render("block_regions.j2", &ctx, &images(1)).unwrap();
+    let kinds: Vec<bool> = m
+        .parts
+        .iter()
+        .map(|x| matches!(x, step_llm::Part::Image { .. }))
+        .collect();
+    assert_eq!(kinds, vec![false, true, false, true]);
+    // an image the query does not have is an error, not a silent drop
+    let e = p.render("block_regions.j2", &ctx, &images(0)).unwrap_err();
+    assert!(e.to_string().contains("example_0"), "{e}");
+}
+
+#[test]
+fn a_missing_variable_is_an_error() {
+    let p = Prompts::builtin().unwrap();
+    assert!(
+        p.render_text("block_question.j2", &json!({"regions": "x"}))
+            .is_err()
+    );
+}
+
+#[test]
+fn templates_load_from_a_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let src =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/blocks/prompts");
+    for name in TEMPLATE_NAMES {
+        std::fs::copy(src.join(name), dir.path().join(name)).unwrap();
+    }
+    let loaded = Prompts::load_dir(dir.path()).unwrap();
+    assert_eq!(loaded.digest(), Prompts::builtin().unwrap().digest());
+    std::fs::write(dir.path().join("state_format.j2"), "changed {{ regions }}").unwrap();
+    let changed = Prompts::load_dir(dir.path()).unwrap();
+    assert_ne!(changed.digest(), loaded.digest());
+    std::fs::remove_file(dir.path().join("block_question.j2")).unwrap();
+    let e = Prompts::load_dir(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("block_question.j2"), "{e}");
+}

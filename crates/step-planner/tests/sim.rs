@@ -1,0 +1,130 @@
+//! The simulated model: deterministic per seed, refuses without ground truth, labelled,
+//! and its error profile reaches the re-ask and failure paths.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+mod common;
+
+use std::sync::Arc;
+
+use common::*;
+use step_llm::{ChatModel, ChatRequest, Message};
+use step_planner::{PipelineConfig, SimModel, SimPayload, SimProfile};
+
+fn sim(seed: u64, profile: SimProfile) -> Arc<dyn ChatModel> {
+    Arc::new(SimModel::new(seed, profile, tasks()))
+}
+
+async fn run(seed: u64, task: &str, k: usize) -> String {
+    let ts = tasks();
+    let h = handover(&ts, task, k);
+    let (p, _) = pipeline(sim(seed, SimProfile::default()), PipelineConfig::default());
+    let r = p.run_step(&h).await.unwrap();
+    assert_eq!(r.label, "simulated model");
+    serde_json::to_string(&r).unwrap()
+}
+
+#[tokio::test]
+async fn same_seed_same_result_different_seed_differs_somewhere() {
+    let cases = [("Bridge", 3), ("Snake", 5), ("Frame", 2), ("Horse", 6)];
+    let mut differs = false;
+    for (task, k) in cases {
+        let a = run(7, task, k).await;
+        let b = run(7, task, k).await;
+        assert_eq!(a, b, "{task}");
+        if run(8, task, k).await != a {
+            differs = true;
+        }
+    }
+    assert!(
+        differs,
+        "seeds 7 and 8 gave identical results on every instance"
+    );
+}
+
+#[tokio::test]
+async fn a_perfect_profile_reaches_the_goal() {
+    let ts = tasks();
+    for task in ["Tuning fork", "Stacking", "Arch"] {
+        let h = handover(&ts, task, 3);
+        let (p, _) = pipeline(sim(1, SimProfile::perfect()), PipelineConfig::default());
+        let r = p.run_step(&h).await.unwrap();
+        assert!(r.failures.is_empty(), "{:?}", r.failures);
+        assert_eq!(r.task.as_deref(), Some(task));
+        assert_eq!(
+            r.state.unwrap().blocks,
+            h.ground_truth.as_ref().unwrap().state.blocks
+        );
+        assert_eq!(*r.d_t.last().unwrap(), 0, "{task}: {:?}", r.d_t);
+        assert!(r.flags.is_empty());
+        assert!(r.params.iter().all(Option::is_some));
+    }
+}
+
+#[tokio::test]
+async fn malformed_answers_are_reasked_then_recorded_as_failures() {
+    let ts = tasks();
+    let h = handover(&ts, "Bridge", 3);
+    let profile = SimProfile {
+        malformed: 1.0,
+        ..SimProfile::perfect()
+    };
+    let (p, rec) = pipeline(sim(3, profile), PipelineConfig::default());
+    let r = p.run_step(&h).await.unwrap();
+    assert_eq!(r.task, None);
+    assert_eq!(r.state, None);
+    assert!(r.steps.is_empty());
+    let stages: Vec<&str> = r.failures.iter().map(|f| f.stage.as_str()).collect();
+    assert_eq!(stages, ["task_estimation", "block_regions"]);
+    assert!(
+        r.failures[0]
+            .raw_output
+            .as_deref()
+            .unwrap()
+            .contains("tower")
+    );
+    assert_eq!(counts(&rec)["task_estimation"], 2);
+}
+
+#[tokio::test]
+async fn refuses_without_ground_truth() {
+    let mut h = handover(&tasks(), "Bridge", 3);
+    h.ground_truth = None;
+    let (p, _) = pipeline(sim(1, SimProfile::default()), PipelineConfig::default());
+    let r = p.run_step(&h).await.unwrap();
+    assert!(r.task.is_none() && r.state.is_none());
+    assert!(
+        r.failures[0].error.contains("needs a dataset instance"),
+        "{}",
+        r.failures[0].error
+    );
+    // and a request with no payload at all
+    let m = SimModel::new(1, SimProfile::default(), tasks());
+    let e = m
+        .chat(&ChatRequest::new(
+            "task_estimation",
+            vec![Message::user("hi")],
+        ))
+        .await
+        .unwrap_err();
+    assert!(e.to_string().contains("use --model oracle"), "{e}");
+}
+
+#[tokio::test]
+async fn id_names_seed_and_profile_and_samples_carry_logprobs() {
+    let ts = tasks();
+    let a = SimModel::new(7, SimProfile::default(), Arc::clone(&ts));
+    assert_eq!(a.id().model, "sim-seed7");
+    let b = SimModel::new(7, SimProfile::perfect(), Arc::clone(&ts));
+    assert!(b.id().model.starts_with("sim-seed7-p"), "{}", b.id().model);
+    let h = handover(&ts, "Snake", 4);
+    let req = ChatRequest::new("task_estimation", vec![Message::user("x")])
+        .with_n(5)
+        .with_payload(Arc::new(SimPayload::TaskEstimation {
+            actions: h.actions.clone(),
+            truth: h.ground_truth.clone(),
+        }));
+    let resp = a.chat(&req).await.unwrap();
+    assert_eq!(resp.choices.len(), 5);
+    assert!(resp.choices.iter().all(|c| c.total_logprob().is_some()));
+    assert_eq!(resp, a.chat(&req).await.unwrap());
+}
