@@ -16,6 +16,9 @@
 //! * **`oracle`** ([`run_oracle`]) **[ext]**: ground truth plus the optimal symbolic
 //!   planner; the upper bound.
 //!
+//! [`Planner`] wraps them for callers: `Planner::sim(..)` / `Planner::llm(..)` /
+//! `Planner::oracle(..)`, then `planner.run(Method::Step | Method::Baseline, &hand_over)`.
+//!
 //! Every run returns a [`PlanResult`]; a stage whose answer stays invalid after the
 //! re-asks is a [`StageFailure`] in it, never a default.
 
@@ -25,6 +28,7 @@ mod input;
 mod oracle;
 pub mod parse;
 mod pipeline;
+mod planner;
 pub mod prompts;
 mod result;
 pub mod rollout;
@@ -33,7 +37,8 @@ pub mod sim;
 pub use error::{ParseError, PlannerError};
 pub use input::{Example, ExamplePool, GroundTruth, HandOver};
 pub use oracle::{ORACLE_LABEL, run_oracle};
-pub use pipeline::{Pipeline, PipelineConfig, stage};
+pub use pipeline::{DEFAULT_MAX_TOKENS, Pipeline, PipelineConfig, stage};
+pub use planner::{Method, Planner};
 pub use prompts::Prompts;
 pub use result::{PlanResult, RolloutTrace, StageFailure};
 pub use sim::{SIM_ENDPOINT, SimModel, SimPayload, SimProfile};

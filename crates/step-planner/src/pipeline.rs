@@ -75,6 +75,27 @@ pub struct PipelineConfig {
     /// Stop propagating at the first predicted state with `d_T = 0` (identical results:
     /// truncation keeps nothing after the first minimum; saves calls).
     pub early_stop: bool,
+    /// One token limit for every query instead of the per-stage defaults
+    /// ([`DEFAULT_MAX_TOKENS`]); reasoning models count their reasoning against it.
+    pub max_tokens: Option<u32>,
+}
+
+/// The per-stage token limits used when [`PipelineConfig::max_tokens`] is None.
+pub const DEFAULT_MAX_TOKENS: [(&str, u32); 7] = [
+    (stage::TASK_ESTIMATION, 20),
+    (stage::BLOCK_REGIONS, 200),
+    (stage::BLOCK_QUESTION, 120),
+    (stage::STATE_FORMAT, 600),
+    (stage::ACTION_PREDICTION, 800),
+    (stage::PROPAGATION_DESCRIBE, 200),
+    (stage::PROPAGATION_STATE, 600),
+];
+
+fn default_max_tokens(stage_name: &str) -> u32 {
+    DEFAULT_MAX_TOKENS
+        .iter()
+        .find(|(s, _)| *s == stage_name)
+        .map_or(800, |(_, t)| *t)
 }
 
 impl Default for PipelineConfig {
@@ -89,6 +110,7 @@ impl Default for PipelineConfig {
             action_examples: 3,
             propagation_examples: 2,
             early_stop: true,
+            max_tokens: None,
         }
     }
 }
@@ -108,7 +130,6 @@ struct Ask<'a, T> {
     message: Message,
     payload: SimPayload,
     schema: bool,
-    max_tokens: u32,
     parse: &'a (dyn Fn(&str) -> Result<T, ParseError> + Sync),
 }
 
@@ -170,6 +191,11 @@ impl Pipeline {
         put("task_examples", c.task_examples.to_string());
         put("action_examples", c.action_examples.to_string());
         put("prompts", self.prompts.digest().to_string());
+        put(
+            "max_tokens",
+            c.max_tokens
+                .map_or("per stage (defaults)".to_string(), |t| t.to_string()),
+        );
         put("tasks", self.tasks.scenario.clone());
         put("example_pool", pool_digest(&self.pool));
         if method == "step" {
@@ -354,7 +380,6 @@ impl Pipeline {
                     truth: h.ground_truth.clone(),
                 },
                 schema: false,
-                max_tokens: 20,
                 parse: &parse,
             })
             .await;
@@ -388,7 +413,6 @@ impl Pipeline {
                     truth: h.ground_truth.clone(),
                 },
                 schema: false,
-                max_tokens: 200,
                 parse: &parse_text,
             })
             .await
@@ -411,7 +435,6 @@ impl Pipeline {
                     truth: h.ground_truth.clone(),
                 },
                 schema: false,
-                max_tokens: 120,
                 parse: &parse_text,
             }));
         }
@@ -447,7 +470,6 @@ impl Pipeline {
                     truth: h.ground_truth.clone(),
                 },
                 schema: true,
-                max_tokens: 600,
                 parse: &parse,
             })
             .await;
@@ -495,7 +517,6 @@ impl Pipeline {
                     truth: h.ground_truth.clone(),
                 },
                 schema: false,
-                max_tokens: 800,
                 parse: &parse,
             })
             .await)
@@ -538,7 +559,6 @@ impl Pipeline {
                     truth: h.ground_truth.clone(),
                 },
                 schema: false,
-                max_tokens: 200,
                 parse: &parse_text,
             })
             .await
@@ -565,7 +585,6 @@ impl Pipeline {
                     truth: h.ground_truth.clone(),
                 },
                 schema: true,
-                max_tokens: 600,
                 parse: &parse,
             })
             .await;
@@ -583,7 +602,11 @@ impl Pipeline {
             let mut req = ChatRequest::new(q.stage, messages.clone())
                 .with_n(self.config.n)
                 .with_logprobs(true)
-                .with_max_tokens(q.max_tokens)
+                .with_max_tokens(
+                    self.config
+                        .max_tokens
+                        .unwrap_or_else(|| default_max_tokens(q.stage)),
+                )
                 .with_payload(Arc::clone(&payload));
             if let Some(t) = self.config.temperature {
                 req = req.with_temperature(t);
