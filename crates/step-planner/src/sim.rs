@@ -136,9 +136,14 @@ pub struct SimProfile {
     pub drift: f64,
     /// Per request: every sample is malformed (0.03: exercises the re-ask path).
     pub malformed: f64,
-    /// Log-probability penalty per injected error (0.8), so max-logprob selection
-    /// prefers cleaner samples; plus uniform noise in `0..logprob_noise` (2.0) so it
-    /// does not always find them — a model's confidence is only loosely calibrated.
+    /// Every probability above is the rate of a *systematic* error, drawn once per
+    /// request and shared by its `n` samples (a misperception the model holds, which
+    /// sampling cannot fix); each sample also deviates on its own at `variation` times
+    /// that rate (0.5).
+    pub variation: f64,
+    /// Log-probability penalty per per-sample deviation (0.8), so max-logprob selection
+    /// tends to drop deviating samples; plus uniform noise in `0..logprob_noise` (2.0) so
+    /// it does not always — a model's confidence is only loosely calibrated.
     pub error_logprob: f64,
     /// See `error_logprob`.
     pub logprob_noise: f64,
@@ -156,6 +161,7 @@ impl Default for SimProfile {
             overrun: 0.30,
             drift: 0.05,
             malformed: 0.03,
+            variation: 0.5,
             error_logprob: 0.8,
             logprob_noise: 2.0,
         }
@@ -175,6 +181,7 @@ impl SimProfile {
             overrun: 0.0,
             drift: 0.0,
             malformed: 0.0,
+            variation: 0.5,
             error_logprob: 0.8,
             logprob_noise: 2.0,
         }
@@ -186,6 +193,35 @@ impl SimProfile {
             .get(..8)
             .unwrap_or("")
             .to_string()
+    }
+}
+
+/// The two random sources of one sample. An error event is *systematic* when the
+/// request's source fires (the same draw in every sample of the request: a consistent
+/// misperception that sampling cannot wash out) or a *variation* when the sample's own
+/// source fires (at `variation` times the rate; penalised in the log-probability, so
+/// max-logprob selection tends to drop it).
+struct Draw<'a> {
+    sys: ChaCha8Rng,
+    var: &'a mut ChaCha8Rng,
+    variation: f64,
+    penalised: u32,
+}
+
+impl Draw<'_> {
+    /// Whether an error with probability `p` happens, and the source to draw its value from.
+    fn error(&mut self, p: f64) -> Option<&mut ChaCha8Rng> {
+        let p = p.clamp(0.0, 1.0);
+        let systematic = self.sys.random_bool(p);
+        let varied = self.var.random_bool((p * self.variation).clamp(0.0, 1.0));
+        if systematic {
+            Some(&mut self.sys)
+        } else if varied {
+            self.penalised += 1;
+            Some(&mut *self.var)
+        } else {
+            None
+        }
     }
 }
 
@@ -230,7 +266,8 @@ impl SimModel {
     }
 
     /// One sample: (text, number of injected errors).
-    fn sample(&self, p: &SimPayload, truth: &GroundTruth, rng: &mut ChaCha8Rng) -> (String, u32) {
+    /// One sample's text; error events go through `d`.
+    fn sample(&self, p: &SimPayload, truth: &GroundTruth, d: &mut Draw<'_>) -> String {
         let pr = &self.profile;
         match p {
             SimPayload::TaskEstimation { .. } => {
@@ -242,18 +279,19 @@ impl SimModel {
                     .into_iter()
                     .filter(|n| !n.eq_ignore_ascii_case(&truth.task))
                     .collect();
-                if rng.random_bool(p_err.clamp(0.0, 1.0)) && !others.is_empty() {
-                    let i = rng.random_range(0..others.len());
-                    (others.get(i).copied().unwrap_or_default().to_string(), 1)
-                } else {
-                    (truth.task.clone(), 0)
+                match d.error(p_err) {
+                    Some(rng) if !others.is_empty() => {
+                        let i = rng.random_range(0..others.len());
+                        others.get(i).copied().unwrap_or_default().to_string()
+                    }
+                    _ => truth.task.clone(),
                 }
             }
-            SimPayload::BlockRegions { .. } => (regions_text(&truth.state), 0),
+            SimPayload::BlockRegions { .. } => regions_text(&truth.state),
             SimPayload::BlockQuestion { block, .. } => {
                 let mut bs = *truth.state.block(*block);
-                let errors = perturb(&mut bs, pr.attribute_error, rng);
-                (block_lines(&bs), errors)
+                perturb(&mut bs, pr.attribute_error, d);
+                block_lines(&bs)
             }
             SimPayload::StateFormat { descriptions, .. } => {
                 let mut obj = serde_json::Map::new();
@@ -276,7 +314,7 @@ impl SimModel {
                     );
                 }
                 let json = serde_json::to_string_pretty(&obj).unwrap_or_default();
-                (format!("```json\n{json}\n```"), 0)
+                format!("```json\n{json}\n```")
             }
             SimPayload::ActionPrediction {
                 task,
@@ -284,44 +322,42 @@ impl SimModel {
                 given,
                 ..
             } => {
-                let (plan, mut errors) = self.plan(truth, task, history, *given);
+                let plan = self.plan(truth, task, history, *given);
                 let mut steps = Vec::new();
                 let mut i = 0;
                 while let Some(&s) = plan.get(i) {
-                    if rng.random_bool(pr.hallucinate) {
+                    if let Some(rng) = d.error(pr.hallucinate) {
                         steps.push(random_step(rng));
-                        errors += 1;
                     }
-                    if rng.random_bool(pr.skip) {
-                        errors += 1;
-                    } else if rng.random_bool(pr.reorder) && plan.get(i + 1).is_some() {
-                        if let Some(&next) = plan.get(i + 1) {
+                    let skip = d.error(pr.skip).is_some();
+                    let swap = d.error(pr.reorder).is_some();
+                    match plan.get(i + 1) {
+                        _ if skip => {}
+                        Some(&next) if swap => {
                             steps.push(next);
                             steps.push(s);
-                            errors += 1;
                             i += 1;
                         }
-                    } else {
-                        steps.push(s);
+                        _ => steps.push(s),
                     }
                     i += 1;
                 }
-                if rng.random_bool(pr.overrun) {
-                    for _ in 0..rng.random_range(1..=3) {
-                        steps.push(random_step(rng));
+                if let Some(rng) = d.error(pr.overrun) {
+                    let extra = rng.random_range(1..=3);
+                    let mut fresh = ChaCha8Rng::seed_from_u64(rng.random());
+                    for _ in 0..extra {
+                        steps.push(random_step(&mut fresh));
                     }
-                    errors += 1;
                 }
                 if steps.is_empty() {
                     steps.push(StepAction::IDLE);
                 }
-                let text = steps
+                steps
                     .iter()
                     .enumerate()
                     .map(|(i, s)| format!("{}. {s}", i + 1))
                     .collect::<Vec<_>>()
-                    .join("\n");
-                (text, errors)
+                    .join("\n")
             }
             SimPayload::Propagation {
                 state,
@@ -331,15 +367,13 @@ impl SimModel {
             } => {
                 let next = self.rule_outcome(truth, state, action);
                 match (description, next) {
-                    (None, Some(n)) => (describe_change(state, &n), 0),
-                    (None, None) => (
-                        format!("`{action}` cannot be executed in this state; nothing changes."),
-                        1,
-                    ),
+                    (None, Some(n)) => describe_change(state, &n),
+                    (None, None) => {
+                        format!("`{action}` cannot be executed in this state; nothing changes.")
+                    }
                     (Some(_), n) => {
                         let mut n = n.unwrap_or(*state);
-                        let mut errors = 0;
-                        if rng.random_bool(pr.drift) {
+                        if let Some(rng) = d.error(pr.drift) {
                             let moved: Vec<BlockId> = BlockId::ALL
                                 .into_iter()
                                 .filter(|b| n.block(*b) != state.block(*b))
@@ -350,10 +384,10 @@ impl SimModel {
                                 moved
                             };
                             if let Some(&b) = pool.get(rng.random_range(0..pool.len())) {
-                                errors += perturb(n.block_mut(b), 0.25, rng).max(1);
+                                drift_block(n.block_mut(b), rng);
                             }
                         }
-                        (format!("```json\n{}\n```", n.to_json_pretty()), errors)
+                        format!("```json\n{}\n```", n.to_json_pretty())
                     }
                 }
             }
@@ -377,20 +411,20 @@ impl SimModel {
     /// The error-free plan for `task` after `history`: the recorded remaining actions
     /// when nothing has been predicted yet and the task is the true one; else the
     /// symbolic planner's plan from the believed state (the true `S_k` advanced through
-    /// the predicted history by the rules). Returns (plan, errors already in it).
+    /// the predicted history by the rules); empty if there is none.
     fn plan(
         &self,
         truth: &GroundTruth,
         task: &str,
         history: &[StepAction],
         given: usize,
-    ) -> (Vec<StepAction>, u32) {
+    ) -> Vec<StepAction> {
         let extra = history.get(given..).unwrap_or(&[]);
         if extra.is_empty() && task.eq_ignore_ascii_case(&truth.task) {
-            return (truth.remaining.clone(), 0);
+            return truth.remaining.clone();
         }
         let Ok(t) = self.tasks.get(task) else {
-            return (Vec::new(), 1);
+            return Vec::new();
         };
         let mut state = truth.state;
         for step in extra {
@@ -404,8 +438,8 @@ impl SimModel {
             ..SolveOptions::default()
         };
         match solve(&state, &t.relabeled, &opts) {
-            Ok(plan) => (plan.steps, 0),
-            Err(_) => (Vec::new(), 1),
+            Ok(plan) => plan.steps,
+            Err(_) => Vec::new(),
         }
     }
 }
@@ -451,33 +485,36 @@ fn regions_text(s: &State) -> String {
     lines.join("\n")
 }
 
-/// Replaces each attribute with probability `p` by a different valid value; returns the
-/// number of changed attributes.
-fn perturb(bs: &mut BlockState, p: f64, rng: &mut ChaCha8Rng) -> u32 {
-    let mut errors = 0;
-    if rng.random_bool(p) {
+/// Replaces each attribute, as an error event of probability `p`, by a different valid
+/// value.
+fn perturb(bs: &mut BlockState, p: f64, d: &mut Draw<'_>) {
+    if let Some(rng) = d.error(p) {
         let all: Vec<Location> = Location::all()
             .into_iter()
             .filter(|l| *l != bs.location)
             .collect();
         if let Some(&l) = all.get(rng.random_range(0..all.len().max(1))) {
             bs.location = l;
-            errors += 1;
         }
     }
-    if rng.random_bool(p) {
+    if let Some(rng) = d.error(p) {
         bs.orientation = pick_other(Orientation::ALL, bs.orientation, rng);
-        errors += 1;
     }
-    if rng.random_bool(p) {
+    if let Some(rng) = d.error(p) {
         bs.top_face = pick_other(TopFace::ALL, bs.top_face, rng);
-        errors += 1;
     }
-    if rng.random_bool(p) {
+    if let Some(rng) = d.error(p) {
         bs.specific_location = pick_other(SpecificLocation::ALL, bs.specific_location, rng);
-        errors += 1;
     }
-    errors
+}
+
+/// Changes one attribute of a block (the drift of a propagated state).
+fn drift_block(bs: &mut BlockState, rng: &mut ChaCha8Rng) {
+    match rng.random_range(0..3) {
+        0 => bs.orientation = pick_other(Orientation::ALL, bs.orientation, rng),
+        1 => bs.top_face = pick_other(TopFace::ALL, bs.top_face, rng),
+        _ => bs.specific_location = pick_other(SpecificLocation::ALL, bs.specific_location, rng),
+    }
 }
 
 fn pick_other<T: Copy + PartialEq>(all: &[T], current: T, rng: &mut ChaCha8Rng) -> T {
@@ -529,14 +566,22 @@ impl ChatModel for SimModel {
         let body_hash = hex::encode(Sha256::digest(body.as_bytes()));
         let mut request_rng = self.rng(&req.stage, &body_hash, u64::MAX);
         let all_malformed = request_rng.random_bool(self.profile.malformed);
+        let systematic = self.rng(&req.stage, &body_hash, u64::MAX - 1);
         let mut choices = Vec::new();
         let mut completion_chars = 0;
         for i in 0..req.n.max(1) {
             let mut rng = self.rng(&req.stage, &body_hash, u64::from(i));
             let (text, errors) = if all_malformed {
-                (malformed(&req.stage, &mut rng), 3)
+                (malformed(&req.stage, &mut rng), 0)
             } else {
-                self.sample(payload, truth, &mut rng)
+                let mut d = Draw {
+                    sys: systematic.clone(),
+                    var: &mut rng,
+                    variation: self.profile.variation,
+                    penalised: 0,
+                };
+                let text = self.sample(payload, truth, &mut d);
+                (text, d.penalised)
             };
             let tokens = (text.len() / 4).max(1);
             let total = -(0.02 * tokens as f64)
