@@ -10,10 +10,10 @@
 //!   ∥ state generation (regions → five concurrent block questions → JSON), then rollouts
 //!   of action prediction and two-step state propagation, truncated at the first minimum
 //!   of `d_T` ([`rollout`]). [`Pipeline::run_baseline`] is the AntGPT-style baseline.
-//! * **`sim`** ([`SimModel`]) **[ext]**: a simulated model behind the same trait that
+//! * **`sim`** ([`SimModel`]) **\[ext\]**: a simulated model behind the same trait that
 //!   answers from the ground truth and the world rules with a seeded error profile, so
 //!   offline runs go through the real prompts, parsers, sampling and scheduling.
-//! * **`oracle`** ([`run_oracle`]) **[ext]**: ground truth plus the optimal symbolic
+//! * **`oracle`** ([`run_oracle`]) **\[ext\]**: ground truth plus the optimal symbolic
 //!   planner; the upper bound.
 //!
 //! [`Planner`] wraps them for callers: `Planner::sim(..)` / `Planner::llm(..)` /

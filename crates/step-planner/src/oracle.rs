@@ -1,4 +1,4 @@
-//! `oracle` **[ext]**: ground-truth task and state, and the optimal symbolic planner
+//! `oracle` **\[ext\]**: ground-truth task and state, and the optimal symbolic planner
 //! ([`step_world::solver::solve`]) for the steps — the upper bound a table can be
 //! compared against. It makes no model call.
 

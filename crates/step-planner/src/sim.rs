@@ -1,4 +1,4 @@
-//! `sim` **[ext]**: a simulated model behind the [`ChatModel`] trait (SPEC §5).
+//! `sim` **\[ext\]**: a simulated model behind the [`ChatModel`] trait (SPEC §5).
 //!
 //! It never reads the prompt text. Each request carries, in memory, the stage's typed
 //! inputs ([`SimPayload`], attached by the `llm` stages together with the instance's
