@@ -87,6 +87,14 @@ pub enum PlannerError {
         /// What is wrong.
         message: String,
     },
+    /// The hand-over image is not a PNG.
+    #[error("the hand-over image is not a PNG ({len} bytes, starting {head})")]
+    BadImage {
+        /// Its length.
+        len: usize,
+        /// Its first bytes, hex.
+        head: String,
+    },
     /// The method needs ground truth that the hand-over does not carry.
     #[error("{method} needs the ground truth of a dataset instance; this hand-over has none")]
     NoGroundTruth {

@@ -227,6 +227,7 @@ impl Pipeline {
     /// STEP on one hand-over. Stage failures are in [`PlanResult::failures`]; an `Err`
     /// only for a broken template.
     pub async fn run_step(&self, h: &HandOver) -> Result<PlanResult, PlannerError> {
+        check_png(&h.image_png)?;
         let mut out = self.empty_result("step");
         let (task, state) = tokio::join!(self.estimate_task(h), self.estimate_state(h));
         let (task, mut f1) = task?;
@@ -245,6 +246,7 @@ impl Pipeline {
     /// The AntGPT-style baseline: task estimation, then one action prediction; no
     /// state, no assistance parameters.
     pub async fn run_baseline(&self, h: &HandOver) -> Result<PlanResult, PlannerError> {
+        check_png(&h.image_png)?;
         let mut out = self.empty_result("baseline");
         let (task, mut f) = self.estimate_task(h).await?;
         out.failures.append(&mut f);
@@ -645,6 +647,19 @@ impl Pipeline {
                 }
             }
         }
+    }
+}
+
+/// The PNG signature check: an image that is not a PNG is refused before any call.
+fn check_png(png: &[u8]) -> Result<(), PlannerError> {
+    const SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a];
+    if png.starts_with(&SIGNATURE) {
+        Ok(())
+    } else {
+        Err(PlannerError::BadImage {
+            len: png.len(),
+            head: hex::encode(png.get(..8).unwrap_or(png)),
+        })
     }
 }
 

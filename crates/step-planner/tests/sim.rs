@@ -128,3 +128,35 @@ async fn id_names_seed_and_profile_and_samples_carry_logprobs() {
     assert!(resp.choices.iter().all(|c| c.total_logprob().is_some()));
     assert_eq!(resp, a.chat(&req).await.unwrap());
 }
+
+#[tokio::test]
+async fn plan_snapshot_seed_7() {
+    let ts = tasks();
+    let h = handover(&ts, "Bridge", 3);
+    let (p, rec) = pipeline(sim(7, SimProfile::default()), PipelineConfig::default());
+    let r = p.run_step(&h).await.unwrap();
+    insta::assert_json_snapshot!("sim_seed7_bridge_k3", r);
+    let stages: Vec<String> = rec.snapshot().into_iter().map(|c| c.stage).collect();
+    insta::assert_json_snapshot!("sim_seed7_bridge_k3_calls", counts_in_order(&stages));
+}
+
+fn counts_in_order(stages: &[String]) -> Vec<(String, usize)> {
+    let mut out: Vec<(String, usize)> = Vec::new();
+    for s in stages {
+        match out.last_mut() {
+            Some((last, n)) if last == s => *n += 1,
+            _ => out.push((s.clone(), 1)),
+        }
+    }
+    out
+}
+
+#[tokio::test]
+async fn an_image_that_is_not_a_png_is_refused_before_any_call() {
+    let mut h = handover(&tasks(), "Bridge", 3);
+    h.image_png = b"GIF89a....".to_vec();
+    let (p, rec) = pipeline(sim(1, SimProfile::default()), PipelineConfig::default());
+    let e = p.run_step(&h).await.unwrap_err();
+    assert!(e.to_string().contains("not a PNG"), "{e}");
+    assert!(rec.is_empty());
+}
