@@ -294,6 +294,7 @@ impl Pipeline {
                 stopped_early: false,
             };
             let mut prop_history = history.clone();
+            let mut failed = false;
             for (j, action) in predicted.iter().enumerate() {
                 if self.config.early_stop && trace.d_t.last() == Some(&0) {
                     trace.stopped_early = j < predicted.len();
@@ -312,10 +313,13 @@ impl Pipeline {
                     }
                     Err(fail) => {
                         out.failures.push(fail);
+                        failed = true;
                         break;
                     }
                 }
             }
+            // A failed propagation: the states so far are truncated as usual, and no
+            // further rollout is attempted.
             let kept = keep_until_first_min(&trace.d_t);
             trace.kept = kept;
             for i in 0..kept {
@@ -339,7 +343,7 @@ impl Pipeline {
             current = trace.states.get(kept).copied().unwrap_or(current);
             out.rollouts.push(trace);
             // A rollout that keeps nothing would repeat with identical inputs.
-            if kept == 0 {
+            if kept == 0 || failed {
                 break;
             }
         }

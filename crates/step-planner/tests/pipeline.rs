@@ -291,3 +291,38 @@ async fn baseline_is_task_then_one_action_prediction() {
     assert_eq!(c["action_prediction"], 1);
     assert!(!r.options.contains_key("max_rollouts"));
 }
+
+#[tokio::test]
+async fn a_failed_propagation_keeps_the_truncated_prefix_and_ends_the_rollouts() {
+    let ts = tasks();
+    let h = handover(&ts, "Bridge", 3);
+    let truth = h.ground_truth.clone().unwrap();
+    let (_, states) = sequence(&ts, "Bridge");
+    let base = oracle_script(&h, truth.remaining.clone(), states);
+    let calls = counter();
+    let c2 = Arc::clone(&calls);
+    // The third propagated state is never valid JSON.
+    let model = ScriptedModel::new()
+        .when(
+            move |r| {
+                if r.stage != "propagation_state" {
+                    return false;
+                }
+                let mut n = c2.lock().unwrap();
+                *n += 1;
+                *n >= 3
+            },
+            |_| Ok(ChatResponse::text("not json")),
+        )
+        .when(|_| true, move |r| futures_block(&base, r));
+    let (p, rec) = pipeline(Arc::new(model), cfg());
+    let r = p.run_step(&h).await.unwrap();
+    assert_eq!(r.failures.len(), 1);
+    assert_eq!(r.failures[0].stage, "propagation_state");
+    assert_eq!(r.failures[0].raw_output.as_deref(), Some("not json"));
+    assert_eq!(r.rollouts.len(), 1);
+    assert_eq!(r.rollouts[0].states.len(), 3);
+    assert!(r.steps.len() <= 2);
+    assert_eq!(r.states.len(), r.steps.len() + 1);
+    assert_eq!(counts(&rec)["action_prediction"], 1);
+}

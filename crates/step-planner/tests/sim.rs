@@ -160,3 +160,25 @@ async fn an_image_that_is_not_a_png_is_refused_before_any_call() {
     assert!(e.to_string().contains("not a PNG"), "{e}");
     assert!(rec.is_empty());
 }
+
+#[tokio::test]
+async fn behind_the_response_cache_a_rerun_is_identical_and_pays_nothing() {
+    use step_llm::{CacheMode, CachedModel, ResponseCache};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("cache.sqlite");
+    let ts = tasks();
+    let h = handover(&ts, "Frame", 4);
+    let mut results = Vec::new();
+    for _ in 0..2 {
+        let cache = ResponseCache::open(&path).unwrap();
+        let model = CachedModel::new(sim(5, SimProfile::default()), cache, CacheMode::Normal);
+        let (p, rec) = pipeline(Arc::new(model), PipelineConfig::default());
+        let r = p.run_step(&h).await.unwrap();
+        assert_eq!(r.label, "simulated model");
+        results.push((serde_json::to_string(&r).unwrap(), rec.snapshot()));
+    }
+    assert_eq!(results[0].0, results[1].0);
+    assert!(results[0].1.iter().all(|c| !c.cache_hit));
+    assert!(results[1].1.iter().all(|c| c.cache_hit));
+    assert_eq!(results[0].1.len(), results[1].1.len());
+}
