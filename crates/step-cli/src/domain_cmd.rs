@@ -76,9 +76,11 @@ pub struct SolveArgs {
 }
 
 fn read_state(path: &Path) -> Result<State> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let s = State::from_json(&text).with_context(|| format!("{}", path.display()))?;
-    s.validate().with_context(|| format!("{}", path.display()))?;
+    s.validate()
+        .with_context(|| format!("{}", path.display()))?;
     Ok(s)
 }
 
@@ -111,7 +113,10 @@ pub fn run(cmd: &DomainCmd) -> Result<i32> {
             Ok(0)
         }
         DomainCmd::Schema => {
-            println!("{}", serde_json::to_string_pretty(&step_world::schema::state_schema())?);
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&step_world::schema::state_schema())?
+            );
             Ok(0)
         }
         DomainCmd::Check(args) => check(&tasks, args),
@@ -121,15 +126,21 @@ pub fn run(cmd: &DomainCmd) -> Result<i32> {
                 Some(p) => read_state(p)?,
                 None => step_world::task::flat_start(),
             };
-            std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+            std::fs::create_dir_all(out)
+                .with_context(|| format!("cannot create {}", out.display()))?;
             let write = |name: &str, text: &str| -> Result<()> {
                 let p = out.join(name);
                 std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))
             };
             write("domain.pddl", &step_world::pddl::domain())?;
             for (i, t) in tasks.tasks.iter().enumerate() {
-                let Some(p) = step_world::pddl::problem(&start, &tasks, i) else { continue };
-                let file = format!("problem-{}.pddl", t.name.to_ascii_lowercase().replace(' ', "-"));
+                let Some(p) = step_world::pddl::problem(&start, &tasks, i) else {
+                    continue;
+                };
+                let file = format!(
+                    "problem-{}.pddl",
+                    t.name.to_ascii_lowercase().replace(' ', "-")
+                );
                 write(&file, &p)?;
                 println!("{}", out.join(file).display());
             }
@@ -152,7 +163,8 @@ fn check(tasks: &TaskSet, args: &CheckArgs) -> Result<i32> {
     let mut state = read_state(&args.state)?;
     let text = std::fs::read_to_string(&args.actions)
         .with_context(|| format!("cannot read {}", args.actions.display()))?;
-    let steps = StepAction::parse_lines(&text).with_context(|| format!("{}", args.actions.display()))?;
+    let steps =
+        StepAction::parse_lines(&text).with_context(|| format!("{}", args.actions.display()))?;
     let target = args.task.as_deref().map(|n| tasks.get(n)).transpose()?;
     println!("S_0: d_T: {}", distances(tasks, &state));
     for (i, step) in steps.iter().enumerate() {
@@ -187,7 +199,14 @@ fn solve_cmd(tasks: &TaskSet, args: &SolveArgs) -> Result<i32> {
         ArmsFlag::Two => ArmUse::Two,
         ArmsFlag::One => ArmUse::One,
     };
-    let plan = match solve(&start, &task.relabeled, &SolveOptions { arms, ..Default::default() }) {
+    let plan = match solve(
+        &start,
+        &task.relabeled,
+        &SolveOptions {
+            arms,
+            ..Default::default()
+        },
+    ) {
         Ok(p) => p,
         Err(e) => bail!("{}: {e}", task.name),
     };
@@ -210,7 +229,11 @@ fn solve_cmd(tasks: &TaskSet, args: &SolveArgs) -> Result<i32> {
             task.distance(&start)
         );
         for (i, (step, p)) in plan.steps.iter().zip(&plan.params).enumerate() {
-            let d = plan.states.get(i + 1).map(|s| task.distance(s)).unwrap_or(0);
+            let d = plan
+                .states
+                .get(i + 1)
+                .map(|s| task.distance(s))
+                .unwrap_or(0);
             println!("{:>3}. {step}   [d_T {d}]", i + 1);
             for (side, ap) in [("left", p.left), ("right", p.right)] {
                 if ap != step_world::ArmParams::None {

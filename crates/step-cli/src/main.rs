@@ -9,8 +9,10 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod dataset_cmd;
 mod domain_cmd;
 mod model_cmd;
+mod render_cmd;
 
 /// STEP: state-aware task estimation and planning for human-robot hand-overs.
 #[derive(Parser)]
@@ -25,6 +27,11 @@ enum Command {
     /// The world model: tasks, the state schema, rule checks, the symbolic planner, PDDL.
     #[command(subcommand)]
     Domain(domain_cmd::DomainCmd),
+    /// Synthetic datasets: generate, check, stats.
+    #[command(subcommand)]
+    Dataset(dataset_cmd::DatasetCmd),
+    /// Render a state as the workstation camera sees it (PNG).
+    Render(render_cmd::RenderArgs),
     /// Model endpoints.
     #[command(subcommand)]
     Model(ModelCmd),
@@ -48,6 +55,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Domain(cmd) => domain_cmd::run(cmd),
+        Command::Dataset(cmd) => dataset_cmd::run(cmd),
+        Command::Render(args) => render_cmd::run(args),
         Command::Model(ModelCmd::Ping { model, config }) => {
             model_cmd::run_ping(model.as_deref(), config.as_deref())
         }

@@ -1,9 +1,14 @@
 //! `step domain …` end to end, through the binary.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::process::{Command, Output};
 
 fn step(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_step")).args(args).output().unwrap()
+    Command::new(env!("CARGO_BIN_EXE_step"))
+        .args(args)
+        .output()
+        .unwrap()
 }
 
 fn text(b: &[u8]) -> String {
@@ -23,7 +28,12 @@ fn tasks_lists_the_eight_tasks() {
     let out = step(&["domain", "tasks", "--json"]);
     assert!(out.status.success());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let names: Vec<&str> = v.as_array().unwrap().iter().map(|t| t["name"].as_str().unwrap()).collect();
+    let names: Vec<&str> = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["name"].as_str().unwrap())
+        .collect();
     assert_eq!(names.len(), 8);
     assert!(names.contains(&"Low base tuning fork"));
     let out = step(&["domain", "tasks"]);
@@ -48,10 +58,22 @@ fn check_applies_steps_and_stops_at_the_first_violation() {
         "Left: Pick block 1 | Right: Pick block 2\nLeft: Stand block 1 | Right: Idle\nLeft: Pick block 3 | Right: Idle\nLeft: Idle | Right: Idle\n",
     )
     .unwrap();
-    let out = step(&["domain", "check", "--state", s.to_str().unwrap(), "--actions", a.to_str().unwrap(), "--task", "Arch"]);
+    let out = step(&[
+        "domain",
+        "check",
+        "--state",
+        s.to_str().unwrap(),
+        "--actions",
+        a.to_str().unwrap(),
+        "--task",
+        "Arch",
+    ]);
     assert_eq!(out.status.code(), Some(1));
     let o = text(&out.stdout);
-    assert!(o.contains("step 2: Left: Stand block 1 | Right: Idle"), "{o}");
+    assert!(
+        o.contains("step 2: Left: Stand block 1 | Right: Idle"),
+        "{o}"
+    );
     assert!(o.contains("step 3: Left: Pick block 3 | Right: Idle: NOT EXECUTABLE: left arm, `Pick block 3`: the arm must be free to pick, but it is released 1"), "{o}");
     assert!(!o.contains("step 4"), "{o}");
 }
@@ -61,13 +83,38 @@ fn solve_prints_an_optimal_plan() {
     let dir = tempfile::tempdir().unwrap();
     let s = dir.path().join("s.json");
     std::fs::write(&s, FLAT).unwrap();
-    let out = step(&["domain", "solve", "--state", s.to_str().unwrap(), "--task", "stacking", "--json"]);
+    let out = step(&[
+        "domain",
+        "solve",
+        "--state",
+        s.to_str().unwrap(),
+        "--task",
+        "stacking",
+        "--json",
+    ]);
     assert!(out.status.success(), "{}", text(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let d: Vec<u64> = v["d_T"].as_array().unwrap().iter().map(|x| x.as_u64().unwrap()).collect();
+    let d: Vec<u64> = v["d_T"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap())
+        .collect();
     assert_eq!(d.last(), Some(&0));
-    assert_eq!(v["states"].as_array().unwrap().len(), v["steps"].as_array().unwrap().len() + 1);
-    let one = step(&["domain", "solve", "--state", s.to_str().unwrap(), "--task", "Stacking", "--arms", "one"]);
+    assert_eq!(
+        v["states"].as_array().unwrap().len(),
+        v["steps"].as_array().unwrap().len() + 1
+    );
+    let one = step(&[
+        "domain",
+        "solve",
+        "--state",
+        s.to_str().unwrap(),
+        "--task",
+        "Stacking",
+        "--arms",
+        "one",
+    ]);
     assert!(text(&one.stdout).contains("Right: Idle"));
 }
 
@@ -75,22 +122,50 @@ fn solve_prints_an_optimal_plan() {
 fn bad_input_is_a_one_line_error_and_exit_2() {
     let dir = tempfile::tempdir().unwrap();
     let missing = dir.path().join("nope.json");
-    let out = step(&["domain", "solve", "--state", missing.to_str().unwrap(), "--task", "Arch"]);
+    let out = step(&[
+        "domain",
+        "solve",
+        "--state",
+        missing.to_str().unwrap(),
+        "--task",
+        "Arch",
+    ]);
     assert_eq!(out.status.code(), Some(2));
     let e = text(&out.stderr);
     assert_eq!(e.trim().lines().count(), 1, "{e}");
     assert!(e.contains("nope.json"), "{e}");
 
     let bad = dir.path().join("bad.json");
-    std::fs::write(&bad, FLAT.replace("\"block 3\": {\"location\": \"table\"", "\"block 3\": {\"location\": \"block 7\"")).unwrap();
-    let out = step(&["domain", "solve", "--state", bad.to_str().unwrap(), "--task", "Arch"]);
+    std::fs::write(
+        &bad,
+        FLAT.replace(
+            "\"block 3\": {\"location\": \"table\"",
+            "\"block 3\": {\"location\": \"block 7\"",
+        ),
+    )
+    .unwrap();
+    let out = step(&[
+        "domain",
+        "solve",
+        "--state",
+        bad.to_str().unwrap(),
+        "--task",
+        "Arch",
+    ]);
     assert_eq!(out.status.code(), Some(2));
     let e = text(&out.stderr);
     assert!(e.contains("bad.json") && e.contains("block 7"), "{e}");
 
     let good = dir.path().join("s.json");
     std::fs::write(&good, FLAT).unwrap();
-    let out = step(&["domain", "solve", "--state", good.to_str().unwrap(), "--task", "Pyramid"]);
+    let out = step(&[
+        "domain",
+        "solve",
+        "--state",
+        good.to_str().unwrap(),
+        "--task",
+        "Pyramid",
+    ]);
     assert_eq!(out.status.code(), Some(2));
     assert!(text(&out.stderr).contains("unknown task `Pyramid`"));
 }
@@ -100,7 +175,14 @@ fn pddl_writes_a_domain_and_a_problem_per_task() {
     let dir = tempfile::tempdir().unwrap();
     let out = step(&["domain", "pddl", "--out", dir.path().to_str().unwrap()]);
     assert!(out.status.success());
-    let files: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    let files: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
     assert_eq!(files.len(), 9);
-    assert!(std::fs::read_to_string(dir.path().join("problem-arch.pddl")).unwrap().contains("(:goal"));
+    assert!(
+        std::fs::read_to_string(dir.path().join("problem-arch.pddl"))
+            .unwrap()
+            .contains("(:goal")
+    );
 }

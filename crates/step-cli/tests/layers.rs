@@ -1,6 +1,8 @@
 //! The layers' dependencies point one way (STYLE.md): world → sim → llm → planner → eval →
 //! cli. A crate may depend only on the workspace crates listed for it here.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -9,8 +11,20 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("step-sim", &["step-world"]),
     ("step-llm", &[]),
     ("step-planner", &["step-world", "step-sim", "step-llm"]),
-    ("step-eval", &["step-world", "step-sim", "step-llm", "step-planner"]),
-    ("step-cli", &["step-world", "step-sim", "step-llm", "step-planner", "step-eval"]),
+    (
+        "step-eval",
+        &["step-world", "step-sim", "step-llm", "step-planner"],
+    ),
+    (
+        "step-cli",
+        &[
+            "step-world",
+            "step-sim",
+            "step-llm",
+            "step-planner",
+            "step-eval",
+        ],
+    ),
 ];
 
 #[test]
@@ -32,7 +46,10 @@ fn layers_depend_only_downwards() {
         // Normal dependencies only: tests may use lower or higher layers' fakes.
         if let Some(deps) = doc.get("dependencies").and_then(|d| d.as_table()) {
             for dep in deps.keys().filter(|d| d.starts_with("step-")) {
-                assert!(ok.contains(&dep.as_str()), "{name} must not depend on {dep}");
+                assert!(
+                    ok.contains(&dep.as_str()),
+                    "{name} must not depend on {dep}"
+                );
             }
         }
         seen += 1;

@@ -352,16 +352,19 @@ impl Dataset {
 }
 
 /// `Tp_k` as recorded: the tasks `S_k` is an intermediate state of
-/// ([`TaskSet::possible_tasks`]), or — when there is none, because the state is in the
-/// middle of an operator's error and belongs to no structure — just the instance's own
-/// task, the annotator's choice. The one rule used by [`generate`] and [`check()`].
+/// ([`TaskSet::possible_tasks`]), plus the instance's own task, in task-file order. The
+/// own task is always possible: the recording is a construction of it, so every state on
+/// the way is one of its intermediate states even when the strict rule says otherwise (a
+/// state in the middle of an operator's error fits no structure, or fits another one).
+/// The one rule used by [`generate`] and [`check()`].
 pub fn recorded_possible_tasks(tasks: &TaskSet, state: &State, task: &str) -> Vec<String> {
-    let tp = tasks.possible_tasks(state);
-    if tp.is_empty() {
-        vec![task.to_string()]
-    } else {
-        tp.into_iter().map(str::to_string).collect()
-    }
+    let strict = tasks.possible_tasks(state);
+    tasks
+        .names()
+        .into_iter()
+        .filter(|n| strict.contains(n) || tasks.get(task).is_ok_and(|t| t.name == *n))
+        .map(str::to_string)
+        .collect()
 }
 
 #[cfg(test)]
@@ -387,5 +390,17 @@ mod tests {
         }
         assert!(tasks.possible_tasks(&s).is_empty());
         assert_eq!(recorded_possible_tasks(&tasks, &s, "Snake"), ["Snake"]);
+        // One standing block fits the structures with posts, not the Tuning fork: the
+        // instance's own task is added, in file order.
+        let mut s = flat_start();
+        s.block_mut(step_world::BlockId::ALL[0]).orientation = step_world::Orientation::Stand;
+        let strict = tasks.possible_tasks(&s);
+        assert!(
+            !strict.contains(&"Tuning fork") && strict.contains(&"Bridge"),
+            "{strict:?}"
+        );
+        let tp = recorded_possible_tasks(&tasks, &s, "Tuning fork");
+        assert_eq!(tp.first().map(String::as_str), Some("Tuning fork"));
+        assert_eq!(tp.len(), strict.len() + 1);
     }
 }

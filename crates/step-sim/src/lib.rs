@@ -1,5 +1,14 @@
-//! placeholder
-pub mod operators;
-pub mod geometry;
-pub mod render;
+//! # step-sim: the simulated workstation and the synthetic dataset
+//!
+//! The paper's teleoperation dataset is not public; this layer makes one of the same
+//! shape (SPEC §3) on top of the world rules:
+//!
+//! * [`geometry`] — block poses under the abstract state: geometric → abstract (exact) and
+//!   canonical layouts for any abstract state;
+//! * [`render`] — a software rasterizer drawing the camera's view as PNG;
+//! * [`operators`] — 19 simulated teleoperators with documented styles and real errors;
+//! * [`dataset`] — generate, load, check and summarise datasets (`docs/DATASET.md`).
 pub mod dataset;
+pub mod geometry;
+pub mod operators;
+pub mod render;

@@ -71,12 +71,11 @@ fn every_generated_instance_replays_to_the_goal_with_the_recorded_tp() {
                     tp,
                     recorded_possible_tasks(&ds.tasks, st, &inst.task).as_slice()
                 );
+                // The strict rule's tasks, plus the instance's own.
                 let strict = ds.tasks.possible_tasks(st);
-                if !strict.is_empty() {
-                    assert_eq!(tp, strict.as_slice());
-                } else {
-                    assert_eq!(tp, std::slice::from_ref(&inst.task));
-                }
+                assert!(tp.contains(&inst.task), "{} step {k}", inst.id);
+                assert!(strict.iter().all(|t| tp.iter().any(|x| x == t)));
+                assert!(tp.len() <= strict.len() + 1);
                 let layout = inst.poses[k].as_ref().unwrap();
                 assert_eq!(to_abstract(layout, st.arms).unwrap().blocks, st.blocks);
             }

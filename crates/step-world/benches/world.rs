@@ -5,6 +5,7 @@
 //! * `d_T` per second with the precomputed relabelings, and the ratio against a naive
 //!   `d_T` that relabels the goal on every call (the reference, measured in the same run);
 //! * planner median and maximum time per (state, task), two arms, and the one-arm mode.
+//!
 //! Targets (release, one core): `d_T` ≥ 200,000/s; planner median < 10 ms, max < 200 ms.
 
 use std::hint::black_box;
@@ -31,8 +32,16 @@ fn starts(n: usize) -> Vec<State> {
         .map(|_| {
             let mut blocks = [BlockState::on_table(Orientation::LieOnFace, TopFace::Parallel); 5];
             for b in &mut blocks {
-                let o = if rng.next() % 2 == 0 { Orientation::LieOnFace } else { Orientation::LieOnSide };
-                let t = if rng.next() % 2 == 0 { TopFace::Parallel } else { TopFace::Perpendicular };
+                let o = if rng.next().is_multiple_of(2) {
+                    Orientation::LieOnFace
+                } else {
+                    Orientation::LieOnSide
+                };
+                let t = if rng.next().is_multiple_of(2) {
+                    TopFace::Parallel
+                } else {
+                    TopFace::Perpendicular
+                };
                 *b = BlockState::on_table(o, t);
             }
             State::from_blocks(blocks)
@@ -93,7 +102,10 @@ fn main() {
     let rate_slow = n_slow as f64 / slow.as_secs_f64();
     println!("d_T: {rate_fast:>12.0} per second (precomputed relabelings)");
     println!("d_T: {rate_slow:>12.0} per second (reference: relabel per call)");
-    println!("d_T: ratio {:.1}x against the reference (checksum {acc})", rate_fast / rate_slow);
+    println!(
+        "d_T: ratio {:.1}x against the reference (checksum {acc})",
+        rate_fast / rate_slow
+    );
 
     for (label, arms) in [("two arms", ArmUse::Two), ("one arm", ArmUse::One)] {
         let mut times = Vec::new();
@@ -102,7 +114,14 @@ fn main() {
         for s in &starts {
             for t in &set.tasks {
                 let t0 = Instant::now();
-                match solve(s, &t.relabeled, &SolveOptions { arms, ..Default::default() }) {
+                match solve(
+                    s,
+                    &t.relabeled,
+                    &SolveOptions {
+                        arms,
+                        ..Default::default()
+                    },
+                ) {
                     Ok(p) => expanded.push(p.expanded),
                     Err(_) => failures += 1,
                 }

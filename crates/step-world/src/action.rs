@@ -49,7 +49,10 @@ pub enum PlaceTarget {
     OnBlock,
 }
 
-const VERBS: [(&str, fn(BlockId) -> ArmAction); 7] = [
+/// A verb and the action it makes for a block.
+type Verb = (&'static str, fn(BlockId) -> ArmAction);
+
+const VERBS: [Verb; 7] = [
     ("Pick", ArmAction::Pick),
     ("Stand", ArmAction::Stand),
     ("Lie", ArmAction::Lie),
@@ -132,7 +135,9 @@ impl FromStr for ArmAction {
     type Err = WorldError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         let n = normalise(s);
-        let bad = || WorldError::BadAction { text: s.to_string() };
+        let bad = || WorldError::BadAction {
+            text: s.to_string(),
+        };
         match n.as_str() {
             "idle" => return Ok(ArmAction::Idle),
             "withdraw" => return Ok(ArmAction::Withdraw),
@@ -210,11 +215,13 @@ impl fmt::Display for StepAction {
 impl FromStr for StepAction {
     type Err = WorldError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let bad = || WorldError::BadStep { text: s.to_string() };
+        let bad = || WorldError::BadStep {
+            text: s.to_string(),
+        };
         let t = s.trim();
         if let Some(inner) = t.strip_prefix('<').and_then(|x| x.strip_suffix('>')) {
             let (l, r) = inner.split_once(',').ok_or_else(bad)?;
-            return Ok(StepAction::new(l.parse()?, r.parse()?));
+            return Ok(StepAction::new(l.trim().parse()?, r.trim().parse()?));
         }
         let (l, r) = t.split_once('|').ok_or_else(bad)?;
         let arm = |part: &str, side: &str| -> Result<ArmAction, WorldError> {
@@ -222,7 +229,7 @@ impl FromStr for StepAction {
             if normalise(name) != side {
                 return Err(bad());
             }
-            action.parse()
+            action.trim().parse()
         };
         Ok(StepAction::new(arm(l, "left")?, arm(r, "right")?))
     }
@@ -262,8 +269,14 @@ mod tests {
     #[test]
     fn paper_texts_exactly() {
         let b2 = BlockId::new(2).unwrap();
-        assert_eq!(ArmAction::SideLieOnBlock(b2).to_string(), "Side-lie-on-block block 2");
-        assert_eq!(ArmAction::Pick(BlockId::new(3).unwrap()).to_string(), "Pick block 3");
+        assert_eq!(
+            ArmAction::SideLieOnBlock(b2).to_string(),
+            "Side-lie-on-block block 2"
+        );
+        assert_eq!(
+            ArmAction::Pick(BlockId::new(3).unwrap()).to_string(),
+            "Pick block 3"
+        );
         assert_eq!(ArmAction::Withdraw.to_string(), "Withdraw");
         assert_eq!(
             "  side-LIE-on-block   Block 2 ".parse::<ArmAction>().ok(),

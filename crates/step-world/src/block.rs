@@ -28,7 +28,9 @@ impl BlockId {
         if (1..=BLOCK_COUNT as u32).contains(&n) {
             Ok(BlockId(n as u8))
         } else {
-            Err(WorldError::BadBlock { text: n.to_string() })
+            Err(WorldError::BadBlock {
+                text: n.to_string(),
+            })
         }
     }
 
@@ -60,7 +62,9 @@ impl FromStr for BlockId {
         let t = s.trim();
         match t.parse::<u32>() {
             Ok(n) => BlockId::new(n),
-            Err(_) => Err(WorldError::BadBlock { text: s.to_string() }),
+            Err(_) => Err(WorldError::BadBlock {
+                text: s.to_string(),
+            }),
         }
     }
 }
@@ -480,7 +484,14 @@ mod tests {
             "LEFT   Gripper".parse::<Location>().ok(),
             Some(Location::Gripper(Side::Left))
         );
-        for bad in ["block 7", "blocks 1,1", "blocks 1", "on block 2", "shelf", "block"] {
+        for bad in [
+            "block 7",
+            "blocks 1,1",
+            "blocks 1",
+            "on block 2",
+            "shelf",
+            "block",
+        ] {
             let e = bad.parse::<Location>().unwrap_err();
             assert!(e.to_string().contains(bad), "{e}");
         }

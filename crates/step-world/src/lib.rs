@@ -27,7 +27,9 @@ pub mod state;
 pub mod task;
 
 pub use action::{ArmAction, StepAction};
-pub use block::{Base, BlockId, BlockState, Location, Orientation, Side, SpecificLocation, TopFace};
+pub use block::{
+    Base, BlockId, BlockState, Location, Orientation, Side, SpecificLocation, TopFace,
+};
 pub use distance::{Goal, Relabeling, distance};
 pub use error::WorldError;
 pub use rules::{ArmParams, AssistanceParams, Precondition, RuleViolation, apply, outcomes};

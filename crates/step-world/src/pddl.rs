@@ -15,7 +15,9 @@
 //! * relabeling: a problem's goal is one labeling of the task's goal, the one closest to
 //!   the start state under `d_T` (a conjunction cannot say "any relabeling");
 //! * the cost model (steps, then non-idle actions): planners minimise plan length;
-//! * `Idle`, which changes nothing.
+//! * `Idle`, which changes nothing;
+//! * stacks taller than the problem needs: height objects go up to the tallest top in the
+//!   start or the goal plus one standing block, to keep grounding small.
 
 use std::fmt::Write;
 
@@ -83,7 +85,13 @@ pub fn domain() -> String {
     );
     // The spot facts a block at `spot` of `x` takes (or gives back).
     let take = |x: &str, spot: &str, adding: bool| -> String {
-        let n = |f: &str| if adding { format!("({f} {x})") } else { format!("(not ({f} {x}))") };
+        let n = |f: &str| {
+            if adding {
+                format!("({f} {x})")
+            } else {
+                format!("(not ({f} {x}))")
+            }
+        };
         match spot {
             "center" => format!("{} {}", n("left-free"), n("right-free")),
             "left" => n("left-free"),
@@ -134,10 +142,15 @@ pub fn domain() -> String {
             // lying one crossing the base.
             let (extra_params, spot_pre) = match (spot, o) {
                 ("center", _) => (String::new(), "(left-free ?x) (right-free ?x)".to_string()),
-                (s, "stand") => (" ?xo - orient".into(), format!("({s}-free ?x) (orientation ?x ?xo) (lying ?xo)")),
+                (s, "stand") => (
+                    " ?xo - orient".into(),
+                    format!("({s}-free ?x) (orientation ?x ?xo) (lying ?xo)"),
+                ),
                 (s, _) => (
                     " ?xo - orient ?xt - face".into(),
-                    format!("({s}-free ?x) (orientation ?x ?xo) (lying ?xo) (top ?x ?xt) (other-face ?t ?xt)"),
+                    format!(
+                        "({s}-free ?x) (orientation ?x ?xo) (lying ?xo) (top ?x ?xt) (other-face ?t ?xt)"
+                    ),
                 ),
             };
             let _ = writeln!(
@@ -182,15 +195,23 @@ fn state_facts(s: &State) -> Vec<String> {
     }
     for b in BlockId::ALL {
         let n = blk(b);
-        let released = Side::BOTH.iter().any(|&sd| s.arms.get(sd) == ArmMode::Released(b));
+        let released = Side::BOTH
+            .iter()
+            .any(|&sd| s.arms.get(sd) == ArmMode::Released(b));
         if !released {
             f.push(format!("(untouched {n})"));
         }
         let on: Vec<_> = s.resting_on(b).collect();
-        if !on.iter().any(|(_, sp)| sp.conflicts(SpecificLocation::Left)) {
+        if !on
+            .iter()
+            .any(|(_, sp)| sp.conflicts(SpecificLocation::Left))
+        {
             f.push(format!("(left-free {n})"));
         }
-        if !on.iter().any(|(_, sp)| sp.conflicts(SpecificLocation::Right)) {
+        if !on
+            .iter()
+            .any(|(_, sp)| sp.conflicts(SpecificLocation::Right))
+        {
             f.push(format!("(right-free {n})"));
         }
         f.extend(block_facts(s, b));
@@ -242,9 +263,23 @@ pub fn problem(start: &State, tasks: &TaskSet, task_index: usize) -> Option<Stri
         .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
         .collect();
     let _ = writeln!(p, ";; {}: {}", task.name, task.description);
-    let _ = writeln!(p, "(define (problem {slug})\n  (:domain step-blocks)\n  (:objects");
-    let _ = writeln!(p, "    b1 b2 b3 b4 b5 - block\n    left right - arm\n    na - face");
-    let heights: Vec<String> = (0..=MAX_HEIGHT).map(|h| format!("h{h}")).collect();
+    let _ = writeln!(
+        p,
+        "(define (problem {slug})\n  (:domain step-blocks)\n  (:objects"
+    );
+    let _ = writeln!(
+        p,
+        "    b1 b2 b3 b4 b5 - block\n    left right - arm\n    na - face"
+    );
+    let tallest = BlockId::ALL
+        .iter()
+        .filter_map(|&b| start.top_height(b).max(goal.top_height(b)))
+        .max()
+        .unwrap_or(0);
+    let max_height = tallest
+        .saturating_add(Orientation::Stand.height())
+        .min(MAX_HEIGHT);
+    let heights: Vec<String> = (0..=max_height).map(|h| format!("h{h}")).collect();
     let _ = writeln!(p, "    {} - height)", heights.join(" "));
     let _ = writeln!(p, "  (:init");
     let mut init = state_facts(start);
@@ -260,10 +295,14 @@ pub fn problem(start: &State, tasks: &TaskSet, task_index: usize) -> Option<Stri
             }
         }
     }
-    for h in 0..=MAX_HEIGHT {
-        for o in [Orientation::Stand, Orientation::LieOnFace, Orientation::LieOnSide] {
+    for h in 0..=max_height {
+        for o in [
+            Orientation::Stand,
+            Orientation::LieOnFace,
+            Orientation::LieOnSide,
+        ] {
             let g = h + o.height();
-            if g <= MAX_HEIGHT {
+            if g <= max_height {
                 init.push(format!("(sum h{h} {} h{g})", orient(o)));
             }
         }
@@ -310,7 +349,16 @@ mod tests {
     fn domain_and_problems_are_well_formed() {
         let d = domain();
         assert!(balanced(&d));
-        for a in ["pick-from-table", "pick-from-left", "pick-from-span", "withdraw", "stand", "lie-on-span", "side-lie-on-block-right", "stand-on-block-center"] {
+        for a in [
+            "pick-from-table",
+            "pick-from-left",
+            "pick-from-span",
+            "withdraw",
+            "stand",
+            "lie-on-span",
+            "side-lie-on-block-right",
+            "stand-on-block-center",
+        ] {
             assert!(d.contains(&format!("(:action {a}\n")), "{a}");
         }
         assert!(!d.contains("stand-on-span"));

@@ -32,7 +32,9 @@ use std::fmt;
 use serde::{Deserialize, Serialize};
 
 use crate::action::{ArmAction, PlaceTarget, StepAction};
-use crate::block::{Base, BlockId, BlockState, Location, Orientation, Side, SpecificLocation, TopFace};
+use crate::block::{
+    Base, BlockId, BlockState, Location, Orientation, Side, SpecificLocation, TopFace,
+};
 use crate::state::{ArmMode, State};
 
 /// The assistance parameters of one arm's action: what the verb–noun text leaves open.
@@ -63,7 +65,11 @@ impl fmt::Display for ArmParams {
         match self {
             ArmParams::None => f.write_str("-"),
             ArmParams::Table { top_face } => write!(f, "on the table, top face {top_face}"),
-            ArmParams::OnBlock { base, spot, top_face } => {
+            ArmParams::OnBlock {
+                base,
+                spot,
+                top_face,
+            } => {
                 write!(f, "on {}, {spot}, top face {top_face}", Location::On(*base))
             }
         }
@@ -82,7 +88,9 @@ mod base_text {
         let t = String::deserialize(d)?;
         match t.parse::<Location>() {
             Ok(Location::On(b)) => Ok(b),
-            Ok(_) => Err(serde::de::Error::custom(format!("`{t}` is not a block base"))),
+            Ok(_) => Err(serde::de::Error::custom(format!(
+                "`{t}` is not a block base"
+            ))),
             Err(e) => Err(serde::de::Error::custom(e)),
         }
     }
@@ -160,21 +168,29 @@ impl fmt::Display for Precondition {
             NotHolding(m) => write!(f, "the arm must hold that block to place it, but it is {m}"),
             NothingToWithdraw(m) => write!(f, "nothing to withdraw from: the arm is {m}"),
             HeldByOtherArm => f.write_str("the block is held by the other arm"),
-            OtherArmAtBlock => f.write_str("the other arm is still at that block (released, not withdrawn)"),
+            OtherArmAtBlock => {
+                f.write_str("the other arm is still at that block (released, not withdrawn)")
+            }
             Supports(b) => write!(f, "block {b} rests on it"),
             WrongParams(what) => write!(f, "wrong assistance parameters: {what}"),
             BaseIsSelf => f.write_str("a block cannot rest on itself"),
             BaseHeld(b) => write!(f, "base block {b} is held"),
-            StandingBaseCenterOnly(b) => write!(f, "block {b} stands: its small top offers only center"),
+            StandingBaseCenterOnly(b) => {
+                write!(f, "block {b} stands: its small top offers only center")
+            }
             SpotTooSmall(b, s) => write!(
                 f,
                 "the {s} of block {b} takes only a standing block or a lying one crossing it"
             ),
             SpotTaken(b, s, by) => write!(f, "the {s} of block {b} is taken by block {by}"),
-            SpanNeedsLyingAtCenter => f.write_str("only a lying block at center can span two blocks"),
+            SpanNeedsLyingAtCenter => {
+                f.write_str("only a lying block at center can span two blocks")
+            }
             SpanUnequalHeights(a, b) => write!(f, "blocks {a} and {b} are not of equal height"),
             SameBlockBothArms => f.write_str("both arms act on the same block"),
-            BaseMovedByOtherArm(b) => write!(f, "the other arm moves base block {b} in the same step"),
+            BaseMovedByOtherArm(b) => {
+                write!(f, "the other arm moves base block {b} in the same step")
+            }
             SpotsCollide(b) => write!(f, "both arms place onto colliding spots of block {b}"),
         }
     }
@@ -266,11 +282,18 @@ pub(crate) fn check_arm(
                     BlockState::on_table(orientation, top_face)
                 }
                 (PlaceTarget::Table, _) => {
-                    return Err(fail(Precondition::WrongParams("a table placement needs a top face")));
+                    return Err(fail(Precondition::WrongParams(
+                        "a table placement needs a top face",
+                    )));
                 }
-                (PlaceTarget::OnBlock, ArmParams::OnBlock { base, spot, top_face })
-                    if top_face != TopFace::Na && spot != SpecificLocation::Na =>
-                {
+                (
+                    PlaceTarget::OnBlock,
+                    ArmParams::OnBlock {
+                        base,
+                        spot,
+                        top_face,
+                    },
+                ) if top_face != TopFace::Na && spot != SpecificLocation::Na => {
                     check_base(state, b, orientation, base, spot, top_face).map_err(fail)?;
                     BlockState {
                         location: Location::On(base),
@@ -313,9 +336,7 @@ fn check_base(
             if xs.orientation == Orientation::Stand && spot != SpecificLocation::Center {
                 return Err(Precondition::StandingBaseCenterOnly(x));
             }
-            if spot != SpecificLocation::Center
-                && orientation.is_lying()
-                && top_face == xs.top_face
+            if spot != SpecificLocation::Center && orientation.is_lying() && top_face == xs.top_face
             {
                 return Err(Precondition::SpotTooSmall(x, spot));
             }
@@ -363,21 +384,21 @@ pub(crate) fn combine(
         block: step.right.block(),
         precondition: p,
     };
-    if let (Some(a), Some(b)) = (left.block(), right.block()) {
-        if a == b {
-            return Err(fail(Precondition::SameBlockBothArms));
-        }
+    if let (Some(a), Some(b)) = (left.block(), right.block())
+        && a == b
+    {
+        return Err(fail(Precondition::SameBlockBothArms));
     }
     for (me, other, side) in [(left, right, Side::Left), (right, left, Side::Right)] {
-        if let (Effect::Place(_, bs), Some(moved)) = (me, other.block()) {
-            if bs.location.base().is_some_and(|base| base.contains(moved)) {
-                return Err(RuleViolation {
-                    arm: side,
-                    action: step.get(side),
-                    block: step.get(side).block(),
-                    precondition: Precondition::BaseMovedByOtherArm(moved),
-                });
-            }
+        if let (Effect::Place(_, bs), Some(moved)) = (me, other.block())
+            && bs.location.base().is_some_and(|base| base.contains(moved))
+        {
+            return Err(RuleViolation {
+                arm: side,
+                action: step.get(side),
+                block: step.get(side).block(),
+                precondition: Precondition::BaseMovedByOtherArm(moved),
+            });
         }
     }
     if let (Effect::Place(_, a), Effect::Place(_, b)) = (left, right) {
@@ -431,7 +452,11 @@ pub fn candidate_params(action: ArmAction) -> Vec<ArmParams> {
             for &x in &others {
                 for spot in SpecificLocation::SPOTS {
                     for top_face in TopFace::BOTH {
-                        v.push(ArmParams::OnBlock { base: Base::One(x), spot, top_face });
+                        v.push(ArmParams::OnBlock {
+                            base: Base::One(x),
+                            spot,
+                            top_face,
+                        });
                     }
                 }
             }
@@ -452,7 +477,11 @@ pub fn candidate_params(action: ArmAction) -> Vec<ArmParams> {
 }
 
 /// One arm's valid (parameters, effect) options for `action` in `state`.
-pub(crate) fn arm_options(state: &State, side: Side, action: ArmAction) -> Vec<(ArmParams, Effect)> {
+pub(crate) fn arm_options(
+    state: &State,
+    side: Side,
+    action: ArmAction,
+) -> Vec<(ArmParams, Effect)> {
     candidate_params(action)
         .into_iter()
         .filter_map(|p| check_arm(state, side, action, p).ok().map(|e| (p, e)))
@@ -468,7 +497,13 @@ pub fn outcomes(state: &State, step: &StepAction) -> Vec<(AssistanceParams, Stat
     for &(lp, le) in &lefts {
         for &(rp, re) in &rights {
             if let Ok(next) = combine(state, step, le, re) {
-                out.push((AssistanceParams { left: lp, right: rp }, next));
+                out.push((
+                    AssistanceParams {
+                        left: lp,
+                        right: rp,
+                    },
+                    next,
+                ));
             }
         }
     }
@@ -534,22 +569,49 @@ mod tests {
     }
 
     fn on(base: Base, spot: SpecificLocation, tf: TopFace) -> ArmParams {
-        ArmParams::OnBlock { base, spot, top_face: tf }
+        ArmParams::OnBlock {
+            base,
+            spot,
+            top_face: tf,
+        }
     }
 
     #[test]
     fn arm_cycle() {
         let s = start();
-        let s = run(&s, "Left: Pick block 1 | Right: Idle", AssistanceParams::NONE).unwrap();
+        let s = run(
+            &s,
+            "Left: Pick block 1 | Right: Idle",
+            AssistanceParams::NONE,
+        )
+        .unwrap();
         assert_eq!(s.arms.left, ArmMode::Holding(b(1)));
-        let e = run(&s, "Left: Pick block 2 | Right: Idle", AssistanceParams::NONE).unwrap_err();
+        let e = run(
+            &s,
+            "Left: Pick block 2 | Right: Idle",
+            AssistanceParams::NONE,
+        )
+        .unwrap_err();
         assert!(matches!(e.precondition, Precondition::ArmNotFree(_)));
-        let p = AssistanceParams { left: ArmParams::Table { top_face: TopFace::Perpendicular }, right: ArmParams::None };
+        let p = AssistanceParams {
+            left: ArmParams::Table {
+                top_face: TopFace::Perpendicular,
+            },
+            right: ArmParams::None,
+        };
         let s = run(&s, "Left: Stand block 1 | Right: Idle", p).unwrap();
         assert_eq!(s.arms.left, ArmMode::Released(b(1)));
         assert_eq!(s.block(b(1)).orientation, Orientation::Stand);
-        let e = run(&s, "Left: Pick block 2 | Right: Idle", AssistanceParams::NONE).unwrap_err();
-        assert!(matches!(e.precondition, Precondition::ArmNotFree(ArmMode::Released(_))));
+        let e = run(
+            &s,
+            "Left: Pick block 2 | Right: Idle",
+            AssistanceParams::NONE,
+        )
+        .unwrap_err();
+        assert!(matches!(
+            e.precondition,
+            Precondition::ArmNotFree(ArmMode::Released(_))
+        ));
         let s = run(&s, "Left: Withdraw | Right: Idle", AssistanceParams::NONE).unwrap();
         assert_eq!(s.arms.left, ArmMode::Free);
         assert!(s.validate().is_ok());
@@ -558,19 +620,37 @@ mod tests {
     #[test]
     fn violations_name_arm_block_and_precondition() {
         let s = start();
-        let s = run(&s, "Left: Pick block 1 | Right: Idle", AssistanceParams::NONE).unwrap();
-        let e = run(&s, "Left: Idle | Right: Pick block 1", AssistanceParams::NONE).unwrap_err();
+        let s = run(
+            &s,
+            "Left: Pick block 1 | Right: Idle",
+            AssistanceParams::NONE,
+        )
+        .unwrap();
+        let e = run(
+            &s,
+            "Left: Idle | Right: Pick block 1",
+            AssistanceParams::NONE,
+        )
+        .unwrap_err();
         assert_eq!(e.arm, Side::Right);
         assert_eq!(e.block, Some(b(1)));
         assert_eq!(e.precondition, Precondition::HeldByOtherArm);
-        assert_eq!(e.to_string(), "right arm, `Pick block 1`: the block is held by the other arm");
+        assert_eq!(
+            e.to_string(),
+            "right arm, `Pick block 1`: the block is held by the other arm"
+        );
     }
 
     #[test]
     fn standing_base_offers_only_center_and_spots_collide() {
         let mut s = start();
         s.block_mut(b(1)).orientation = Orientation::Stand;
-        let s = run(&s, "Left: Pick block 2 | Right: Pick block 3", AssistanceParams::NONE).unwrap();
+        let s = run(
+            &s,
+            "Left: Pick block 2 | Right: Pick block 3",
+            AssistanceParams::NONE,
+        )
+        .unwrap();
         let p = AssistanceParams {
             left: on(Base::One(b(1)), SpecificLocation::Left, TopFace::Parallel),
             right: ArmParams::None,
@@ -591,9 +671,18 @@ mod tests {
     #[test]
     fn lying_base_left_and_right_take_standing_or_crossing_blocks() {
         let s = start();
-        let s = run(&s, "Left: Pick block 2 | Right: Pick block 3", AssistanceParams::NONE).unwrap();
+        let s = run(
+            &s,
+            "Left: Pick block 2 | Right: Pick block 3",
+            AssistanceParams::NONE,
+        )
+        .unwrap();
         let l = on(Base::One(b(1)), SpecificLocation::Left, TopFace::Parallel);
-        let r = on(Base::One(b(1)), SpecificLocation::Right, TopFace::Perpendicular);
+        let r = on(
+            Base::One(b(1)),
+            SpecificLocation::Right,
+            TopFace::Perpendicular,
+        );
         let both = run(
             &s,
             "Left: Stand-on-block block 2 | Right: Lie-on-block block 3",
@@ -606,13 +695,29 @@ mod tests {
         let e = run(
             &s,
             "Left: Idle | Right: Lie-on-block block 3",
-            AssistanceParams { left: ArmParams::None, right: r_along },
+            AssistanceParams {
+                left: ArmParams::None,
+                right: r_along,
+            },
         )
         .unwrap_err();
-        assert_eq!(e.precondition, Precondition::SpotTooSmall(b(1), SpecificLocation::Right));
+        assert_eq!(
+            e.precondition,
+            Precondition::SpotTooSmall(b(1), SpecificLocation::Right)
+        );
         // Nothing can be picked from under a block.
-        let w = run(&both, "Left: Withdraw | Right: Withdraw", AssistanceParams::NONE).unwrap();
-        let e = run(&w, "Left: Pick block 1 | Right: Idle", AssistanceParams::NONE).unwrap_err();
+        let w = run(
+            &both,
+            "Left: Withdraw | Right: Withdraw",
+            AssistanceParams::NONE,
+        )
+        .unwrap();
+        let e = run(
+            &w,
+            "Left: Pick block 1 | Right: Idle",
+            AssistanceParams::NONE,
+        )
+        .unwrap_err();
         assert!(matches!(e.precondition, Precondition::Supports(_)));
     }
 
@@ -621,25 +726,69 @@ mod tests {
         let mut s = start();
         s.block_mut(b(1)).orientation = Orientation::Stand;
         s.block_mut(b(2)).orientation = Orientation::Stand;
-        let s = run(&s, "Left: Pick block 3 | Right: Idle", AssistanceParams::NONE).unwrap();
-        let span = on(Base::Two(b(1), b(2)), SpecificLocation::Center, TopFace::Parallel);
-        let ok = run(&s, "Left: Lie-on-block block 3 | Right: Idle", AssistanceParams { left: span, right: ArmParams::None });
+        let s = run(
+            &s,
+            "Left: Pick block 3 | Right: Idle",
+            AssistanceParams::NONE,
+        )
+        .unwrap();
+        let span = on(
+            Base::Two(b(1), b(2)),
+            SpecificLocation::Center,
+            TopFace::Parallel,
+        );
+        let ok = run(
+            &s,
+            "Left: Lie-on-block block 3 | Right: Idle",
+            AssistanceParams {
+                left: span,
+                right: ArmParams::None,
+            },
+        );
         assert!(ok.is_ok());
-        let e = run(&s, "Left: Stand-on-block block 3 | Right: Idle", AssistanceParams { left: span, right: ArmParams::None })
-            .unwrap_err();
+        let e = run(
+            &s,
+            "Left: Stand-on-block block 3 | Right: Idle",
+            AssistanceParams {
+                left: span,
+                right: ArmParams::None,
+            },
+        )
+        .unwrap_err();
         assert_eq!(e.precondition, Precondition::SpanNeedsLyingAtCenter);
-        let uneven = on(Base::Two(b(1), b(4)), SpecificLocation::Center, TopFace::Parallel);
-        let e = run(&s, "Left: Lie-on-block block 3 | Right: Idle", AssistanceParams { left: uneven, right: ArmParams::None })
-            .unwrap_err();
+        let uneven = on(
+            Base::Two(b(1), b(4)),
+            SpecificLocation::Center,
+            TopFace::Parallel,
+        );
+        let e = run(
+            &s,
+            "Left: Lie-on-block block 3 | Right: Idle",
+            AssistanceParams {
+                left: uneven,
+                right: ArmParams::None,
+            },
+        )
+        .unwrap_err();
         assert_eq!(e.precondition, Precondition::SpanUnequalHeights(b(1), b(4)));
     }
 
     #[test]
     fn two_arms_may_not_share_a_block_or_move_a_base() {
         let s = start();
-        let e = run(&s, "Left: Pick block 1 | Right: Pick block 1", AssistanceParams::NONE).unwrap_err();
+        let e = run(
+            &s,
+            "Left: Pick block 1 | Right: Pick block 1",
+            AssistanceParams::NONE,
+        )
+        .unwrap_err();
         assert_eq!(e.precondition, Precondition::SameBlockBothArms);
-        let s = run(&s, "Left: Pick block 2 | Right: Idle", AssistanceParams::NONE).unwrap();
+        let s = run(
+            &s,
+            "Left: Pick block 2 | Right: Idle",
+            AssistanceParams::NONE,
+        )
+        .unwrap();
         let p = AssistanceParams {
             left: on(Base::One(b(1)), SpecificLocation::Center, TopFace::Parallel),
             right: ArmParams::None,
@@ -652,13 +801,21 @@ mod tests {
     #[test]
     fn outcomes_list_exactly_the_valid_parameters() {
         let s = start();
-        let s = run(&s, "Left: Pick block 2 | Right: Idle", AssistanceParams::NONE).unwrap();
+        let s = run(
+            &s,
+            "Left: Pick block 2 | Right: Idle",
+            AssistanceParams::NONE,
+        )
+        .unwrap();
         let outs = outcomes(&s, &step("Left: Lie-on-block block 2 | Right: Idle"));
         // 4 lying bases × (center × 2 faces + left/right crossing × 1 face) + spans: all four
         // bases are 1 high, so 6 pairs × 2 faces.
         assert_eq!(outs.len(), 4 * 4 + 6 * 2);
         for (p, next) in &outs {
-            assert_eq!(apply(&s, &step("Left: Lie-on-block block 2 | Right: Idle"), p).as_ref(), Ok(next));
+            assert_eq!(
+                apply(&s, &step("Left: Lie-on-block block 2 | Right: Idle"), p).as_ref(),
+                Ok(next)
+            );
             assert!(next.validate().is_ok());
         }
         assert!(outcomes(&s, &step("Left: Pick block 3 | Right: Idle")).is_empty());

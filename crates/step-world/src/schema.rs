@@ -45,7 +45,10 @@ pub fn block_state_schema() -> Value {
 pub fn state_schema() -> Value {
     let mut props = serde_json::Map::new();
     for b in BlockId::ALL {
-        props.insert(format!("block {b}"), json!({ "$ref": "#/$defs/block_state" }));
+        props.insert(
+            format!("block {b}"),
+            json!({ "$ref": "#/$defs/block_state" }),
+        );
     }
     let required: Vec<String> = BlockId::ALL.iter().map(|b| format!("block {b}")).collect();
     json!({

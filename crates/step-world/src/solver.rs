@@ -139,9 +139,19 @@ impl Patterns {
             (PlaceTarget::Table, ArmParams::Table { top_face }) => {
                 self.table.contains(&(orientation, top_face))
             }
-            (PlaceTarget::OnBlock, ArmParams::OnBlock { base, spot, top_face }) => self
-                .on_block
-                .contains(&(orientation, top_face, spot, matches!(base, Base::Two(..)))),
+            (
+                PlaceTarget::OnBlock,
+                ArmParams::OnBlock {
+                    base,
+                    spot,
+                    top_face,
+                },
+            ) => self.on_block.contains(&(
+                orientation,
+                top_face,
+                spot,
+                matches!(base, Base::Two(..)),
+            )),
             _ => false,
         }
     }
@@ -202,7 +212,14 @@ fn successors(
             }
             let step = StepAction::new(la, ra);
             if let Ok(next) = combine(state, &step, le, re) {
-                out.push((step, AssistanceParams { left: lp, right: rp }, next));
+                out.push((
+                    step,
+                    AssistanceParams {
+                        left: lp,
+                        right: rp,
+                    },
+                    next,
+                ));
             }
         }
     }
@@ -264,9 +281,15 @@ impl GoalTable {
                 let state = State::from_blocks(*g);
                 let mut order = [0, 1, 2, 3, 4];
                 order.sort_by_key(|&i| {
-                    BlockId::from_index(i).and_then(|b| state.level(b)).unwrap_or(0)
+                    BlockId::from_index(i)
+                        .and_then(|b| state.level(b))
+                        .unwrap_or(0)
                 });
-                GoalEntry { codes: g.map(|bs| block_code(&bs)), bases, order }
+                GoalEntry {
+                    codes: g.map(|bs| block_code(&bs)),
+                    bases,
+                    order,
+                }
             })
             .collect();
         GoalTable { entries }
@@ -296,7 +319,11 @@ fn bounds(state: &State, table: &GoalTable, arms: ArmUse) -> Option<(u32, u32)> 
     let s_bases = state.blocks.map(|bs| base_mask(&bs));
     let s_codes = state.blocks.map(|bs| block_code(&bs));
     let held_mask = state.blocks.iter().enumerate().fold(0u8, |m, (i, bs)| {
-        if matches!(bs.location, Location::Gripper(_)) { m | (1 << i) } else { m }
+        if matches!(bs.location, Location::Gripper(_)) {
+            m | (1 << i)
+        } else {
+            m
+        }
     });
     let mut best = u32::MAX;
     let mut best_actions = u32::MAX;
@@ -361,7 +388,14 @@ fn chain_time(c: u32, lm: ArmMode, rm: ArmMode, arms: ArmUse) -> u32 {
         ArmMode::Free => 2,
         ArmMode::Released(_) => 3,
     };
-    let mut next = [first(lm), if arms == ArmUse::Two { first(rm) } else { u32::MAX }];
+    let mut next = [
+        first(lm),
+        if arms == ArmUse::Two {
+            first(rm)
+        } else {
+            u32::MAX
+        },
+    ];
     let mut t = 0;
     for _ in 0..c {
         let (i, at) = next
@@ -448,12 +482,21 @@ pub fn solve(start: &State, goal: &Goal, opts: &SolveOptions) -> Result<Plan, So
 
 /// The same search over the full, unpruned rules and with no heuristic: an exhaustive
 /// uniform-cost search. Exponentially slow; for checking [`solve`] on small cases.
-pub fn solve_exhaustive(start: &State, goal: &Goal, opts: &SolveOptions) -> Result<Plan, SolveError> {
+pub fn solve_exhaustive(
+    start: &State,
+    goal: &Goal,
+    opts: &SolveOptions,
+) -> Result<Plan, SolveError> {
     start.validate()?;
     search(start, goal, opts, false)
 }
 
-fn search(start: &State, goal: &Goal, opts: &SolveOptions, guided: bool) -> Result<Plan, SolveError> {
+fn search(
+    start: &State,
+    goal: &Goal,
+    opts: &SolveOptions,
+    guided: bool,
+) -> Result<Plan, SolveError> {
     let patterns = guided.then(|| Patterns::new(goal));
     let table = GoalTable::new(goal);
     let h = |s: &State| -> Option<(u32, u32)> {
@@ -492,7 +535,9 @@ fn search(start: &State, goal: &Goal, opts: &SolveOptions, guided: bool) -> Resu
         }
         expanded += 1;
         if expanded > opts.max_expansions {
-            return Err(SolveError::SearchBound { expanded: opts.max_expansions });
+            return Err(SolveError::SearchBound {
+                expanded: opts.max_expansions,
+            });
         }
         for (step, params, next) in successors(&state, opts.arms, patterns.as_ref()) {
             let c = (cost.0 + 1, cost.1 + step.active_arms());
@@ -501,7 +546,13 @@ fn search(start: &State, goal: &Goal, opts: &SolveOptions, guided: bool) -> Resu
                 continue;
             }
             let Some(hn) = h(&next) else { continue };
-            nodes.push(Node { state: next, parent: idx, step, params, cost: c });
+            nodes.push(Node {
+                state: next,
+                parent: idx,
+                step,
+                params,
+                cost: c,
+            });
             let id = nodes.len() - 1;
             best.insert(k, (id, c));
             open.push(Reverse((c.0 + hn.0, c.1 + hn.1, Reverse(c.0), id)));
@@ -528,7 +579,12 @@ fn unwind(nodes: &[Node], mut idx: usize, expanded: usize) -> Plan {
     steps.reverse();
     params.reverse();
     states.reverse();
-    Plan { steps, params, states, expanded }
+    Plan {
+        steps,
+        params,
+        states,
+        expanded,
+    }
 }
 
 #[cfg(test)]
@@ -556,8 +612,18 @@ mod tests {
             assert_eq!(t.distance(&end), 0, "{}", t.name);
             // Five blocks, two arms: at least pick, place for the first pair, and the
             // bound is admissible at the start.
-            assert!(plan.steps.len() as u32 >= lower_bound(&start, &t.relabeled, ArmUse::Two).unwrap());
-            let one = solve(&start, &t.relabeled, &SolveOptions { arms: ArmUse::One, ..Default::default() }).unwrap();
+            assert!(
+                plan.steps.len() as u32 >= lower_bound(&start, &t.relabeled, ArmUse::Two).unwrap()
+            );
+            let one = solve(
+                &start,
+                &t.relabeled,
+                &SolveOptions {
+                    arms: ArmUse::One,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
             assert!(one.steps.iter().all(|s| s.right == ArmAction::Idle));
             assert_eq!(t.distance(&replay(&start, &one)), 0);
             // One arm needs pick, place (and withdraw between) for every block not already
@@ -582,8 +648,15 @@ mod tests {
     fn the_search_bound_is_an_error_not_a_hang() {
         let set = TaskSet::builtin().unwrap();
         let t = set.get("Snake").unwrap();
-        let e = solve(&flat_start(), &t.relabeled, &SolveOptions { max_expansions: 3, ..Default::default() })
-            .unwrap_err();
+        let e = solve(
+            &flat_start(),
+            &t.relabeled,
+            &SolveOptions {
+                max_expansions: 3,
+                ..Default::default()
+            },
+        )
+        .unwrap_err();
         assert!(matches!(e, SolveError::SearchBound { expanded: 3 }), "{e}");
     }
 
@@ -597,7 +670,15 @@ mod tests {
             &AssistanceParams::NONE,
         )
         .unwrap();
-        let e = solve(&s, &t.relabeled, &SolveOptions { arms: ArmUse::One, ..Default::default() }).unwrap_err();
+        let e = solve(
+            &s,
+            &t.relabeled,
+            &SolveOptions {
+                arms: ArmUse::One,
+                ..Default::default()
+            },
+        )
+        .unwrap_err();
         assert!(matches!(e, SolveError::Unreachable(_)), "{e}");
     }
 

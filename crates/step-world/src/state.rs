@@ -77,7 +77,9 @@ impl<'de> Deserialize<'de> for ArmMode {
 }
 
 /// Both arms' modes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize,
+)]
 #[serde(deny_unknown_fields)]
 pub struct Arms {
     /// The left arm.
@@ -252,28 +254,43 @@ impl State {
                         || bs.top_face != TopFace::Na
                         || bs.specific_location != SpecificLocation::Na
                     {
-                        return Err(illegal(b, "a held block has NA for every other attribute".into()));
+                        return Err(illegal(
+                            b,
+                            "a held block has NA for every other attribute".into(),
+                        ));
                     }
                     if let Some(other) = held.insert(side, b) {
-                        return Err(illegal(b, format!("the {side} gripper also holds block {other}")));
+                        return Err(illegal(
+                            b,
+                            format!("the {side} gripper also holds block {other}"),
+                        ));
                     }
                     if self.arms.get(side) != ArmMode::Holding(b) {
                         return Err(illegal(
                             b,
-                            format!("in the {side} gripper but the {side} arm is {}", self.arms.get(side)),
+                            format!(
+                                "in the {side} gripper but the {side} arm is {}",
+                                self.arms.get(side)
+                            ),
                         ));
                     }
                 }
                 Location::Table | Location::On(_) => {
                     if bs.orientation == Orientation::Na || bs.top_face == TopFace::Na {
-                        return Err(illegal(b, "a placed block needs an orientation and a top face".into()));
+                        return Err(illegal(
+                            b,
+                            "a placed block needs an orientation and a top face".into(),
+                        ));
                     }
                 }
             }
             match bs.location {
                 Location::Table | Location::Gripper(_) => {
                     if bs.specific_location != SpecificLocation::Na {
-                        return Err(illegal(b, "specific_location is NA unless on a block".into()));
+                        return Err(illegal(
+                            b,
+                            "specific_location is NA unless on a block".into(),
+                        ));
                     }
                 }
                 Location::On(base) => {
@@ -281,14 +298,23 @@ impl State {
                         return Err(illegal(b, "rests on itself".into()));
                     }
                     if bs.specific_location == SpecificLocation::Na {
-                        return Err(illegal(b, "on a block, specific_location must be left, right or center".into()));
+                        return Err(illegal(
+                            b,
+                            "on a block, specific_location must be left, right or center".into(),
+                        ));
                     }
                     if matches!(base, Base::Two(..)) {
                         if bs.specific_location != SpecificLocation::Center {
-                            return Err(illegal(b, "a span rests at the center of both bases".into()));
+                            return Err(illegal(
+                                b,
+                                "a span rests at the center of both bases".into(),
+                            ));
                         }
                         if !bs.orientation.is_lying() {
-                            return Err(illegal(b, "only a lying block can span two blocks".into()));
+                            return Err(illegal(
+                                b,
+                                "only a lying block can span two blocks".into(),
+                            ));
                         }
                     }
                     for x in base.blocks() {
@@ -308,10 +334,16 @@ impl State {
         for side in Side::BOTH {
             match self.arms.get(side) {
                 ArmMode::Holding(b) if self.block(b).location != Location::Gripper(side) => {
-                    return Err(illegal(b, format!("the {side} arm holds it but it is not in the {side} gripper")));
+                    return Err(illegal(
+                        b,
+                        format!("the {side} arm holds it but it is not in the {side} gripper"),
+                    ));
                 }
                 ArmMode::Released(b) if matches!(self.block(b).location, Location::Gripper(_)) => {
-                    return Err(illegal(b, format!("the {side} arm released it but it is held")));
+                    return Err(illegal(
+                        b,
+                        format!("the {side} arm released it but it is held"),
+                    ));
                 }
                 _ => {}
             }
@@ -322,7 +354,10 @@ impl State {
             let standing = self.block(base).orientation == Orientation::Stand;
             for (i, &(x, sx)) in on.iter().enumerate() {
                 if standing && sx != SpecificLocation::Center {
-                    return Err(illegal(x, format!("block {base} stands: its small top offers only center")));
+                    return Err(illegal(
+                        x,
+                        format!("block {base} stands: its small top offers only center"),
+                    ));
                 }
                 if !standing && sx != SpecificLocation::Center {
                     let xs = self.block(x);
@@ -330,13 +365,18 @@ impl State {
                     if xs.orientation.is_lying() && !crossing {
                         return Err(illegal(
                             x,
-                            format!("a lying block at the {sx} of block {base} must cross it (other top face)"),
+                            format!(
+                                "a lying block at the {sx} of block {base} must cross it (other top face)"
+                            ),
                         ));
                     }
                 }
                 for &(y, sy) in on.iter().skip(i + 1) {
                     if sx.conflicts(sy) {
-                        return Err(illegal(y, format!("collides with block {x} on block {base}")));
+                        return Err(illegal(
+                            y,
+                            format!("collides with block {x} on block {base}"),
+                        ));
                     }
                 }
             }
@@ -370,16 +410,21 @@ impl<'de> Deserialize<'de> for State {
             let id = n
                 .strip_prefix("block ")
                 .and_then(|x| x.parse::<BlockId>().ok())
-                .ok_or_else(|| D::Error::custom(format!("unknown key `{key}` (expected \"block 1\" … \"block 5\")")))?;
+                .ok_or_else(|| {
+                    D::Error::custom(format!(
+                        "unknown key `{key}` (expected \"block 1\" … \"block 5\")"
+                    ))
+                })?;
             let bs: BlockState = serde_json::from_value(value)
                 .map_err(|e| D::Error::custom(format!("{}: {e}", block_key(id))))?;
-            if let Some(slot) = blocks.get_mut(id.index()) {
-                if slot.replace(bs).is_some() {
-                    return Err(D::Error::custom(format!("{} appears twice", block_key(id))));
-                }
+            if let Some(slot) = blocks.get_mut(id.index())
+                && slot.replace(bs).is_some()
+            {
+                return Err(D::Error::custom(format!("{} appears twice", block_key(id))));
             }
         }
-        let mut out = [BlockState::on_table(Orientation::LieOnFace, TopFace::Parallel); BLOCK_COUNT];
+        let mut out =
+            [BlockState::on_table(Orientation::LieOnFace, TopFace::Parallel); BLOCK_COUNT];
         for (i, slot) in blocks.iter().enumerate() {
             match (slot, out.get_mut(i)) {
                 (Some(bs), Some(o)) => *o = *bs,
@@ -402,7 +447,10 @@ pub struct StateRecord {
 
 impl From<State> for StateRecord {
     fn from(s: State) -> Self {
-        StateRecord { blocks: s, arms: s.arms }
+        StateRecord {
+            blocks: s,
+            arms: s.arms,
+        }
     }
 }
 
@@ -476,10 +524,13 @@ mod tests {
 
     #[test]
     fn arms_follow_the_history() {
-        let h: Vec<StepAction> = ["Left: Pick block 1 | Right: Pick block 2", "Left: Lie block 1 | Right: Idle"]
-            .iter()
-            .map(|t| t.parse().unwrap())
-            .collect();
+        let h: Vec<StepAction> = [
+            "Left: Pick block 1 | Right: Pick block 2",
+            "Left: Lie block 1 | Right: Idle",
+        ]
+        .iter()
+        .map(|t| t.parse().unwrap())
+        .collect();
         let a = Arms::after(&h);
         assert_eq!(a.left, ArmMode::Released(b(1)));
         assert_eq!(a.right, ArmMode::Holding(b(2)));

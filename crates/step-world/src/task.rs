@@ -153,7 +153,10 @@ impl TaskSet {
         };
         let file: TaskFile = serde_json::from_str(text).map_err(|e| err("-", e.to_string()))?;
         if file.format != TASK_FORMAT {
-            return Err(err("-", format!("format `{}` is not `{TASK_FORMAT}`", file.format)));
+            return Err(err(
+                "-",
+                format!("format `{}` is not `{TASK_FORMAT}`", file.format),
+            ));
         }
         let mut tasks: Vec<Task> = Vec::new();
         for entry in file.tasks {
@@ -164,11 +167,14 @@ impl TaskSet {
             if tasks.iter().any(|t| normalise(&t.name) == normalise(&name)) {
                 return Err(err(&name, "the name appears twice".into()));
             }
-            let goal: State = serde_json::from_value(entry.goal)
-                .map_err(|e| err(&name, format!("goal: {e}")))?;
+            let goal: State =
+                serde_json::from_value(entry.goal).map_err(|e| err(&name, format!("goal: {e}")))?;
             for (b, bs) in goal.iter() {
                 if let Location::Gripper(_) = bs.location {
-                    return Err(err(&name, format!("block {b}: a goal cannot have a held block")));
+                    return Err(err(
+                        &name,
+                        format!("block {b}: a goal cannot have a held block"),
+                    ));
                 }
             }
             goal.validate().map_err(|e| err(&name, e.to_string()))?;
@@ -189,7 +195,8 @@ impl TaskSet {
             tasks,
             min_goal_distance: file.min_goal_distance,
         };
-        set.check_claims().map_err(|(task, reason)| err(&task, reason))?;
+        set.check_claims()
+            .map_err(|(task, reason)| err(&task, reason))?;
         Ok(set)
     }
 
@@ -207,10 +214,7 @@ impl TaskSet {
                     ));
                 }
             }
-            let other = |name: &str| {
-                self.get(name)
-                    .map_err(|e| (a.name.clone(), e.to_string()))
-            };
+            let other = |name: &str| self.get(name).map_err(|e| (a.name.clone(), e.to_string()));
             for claim in &a.claims.shares_prefix {
                 let b = other(&claim.task)?;
                 let shared = shared_prefix(&a.goal, &b.relabeled);
@@ -273,7 +277,10 @@ pub fn build_order(goal: &State) -> Result<Vec<(StepAction, AssistanceParams)>, 
     let mut order: Vec<BlockId> = BlockId::ALL.to_vec();
     let mut levels = Vec::new();
     for b in BlockId::ALL {
-        levels.push(goal.level(b).ok_or_else(|| format!("block {b} has no support level"))?);
+        levels.push(
+            goal.level(b)
+                .ok_or_else(|| format!("block {b} has no support level"))?,
+        );
     }
     order.sort_by_key(|b| levels.get(b.index()).copied().unwrap_or(0));
     let mut s = flat_start();
@@ -295,7 +302,9 @@ pub fn build_order(goal: &State) -> Result<Vec<(StepAction, AssistanceParams)>, 
                 spot: g.specific_location,
                 top_face: g.top_face,
             },
-            _ => ArmParams::Table { top_face: g.top_face },
+            _ => ArmParams::Table {
+                top_face: g.top_face,
+            },
         };
         for (action, p) in [
             (ArmAction::Pick(b), ArmParams::None),
@@ -303,7 +312,10 @@ pub fn build_order(goal: &State) -> Result<Vec<(StepAction, AssistanceParams)>, 
             (ArmAction::Withdraw, ArmParams::None),
         ] {
             let step = StepAction::new(action, ArmAction::Idle);
-            let ap = AssistanceParams { left: p, right: ArmParams::None };
+            let ap = AssistanceParams {
+                left: p,
+                right: ArmParams::None,
+            };
             s = apply(&s, &step, &ap).map_err(|e| format!("block {b} cannot be built: {e}"))?;
             steps.push((step, ap));
         }
@@ -323,15 +335,13 @@ pub fn shared_prefix(a: &State, b: &Goal) -> usize {
         loop {
             let mut changed = false;
             for (i, bs) in a.blocks.iter().enumerate() {
-                if same.get(i).copied().unwrap_or(false) {
-                    if let Some(base) = bs.location.base() {
-                        if base.blocks().any(|x| !same.get(x.index()).copied().unwrap_or(false)) {
-                            if let Some(s) = same.get_mut(i) {
-                                *s = false;
-                            }
-                            changed = true;
-                        }
-                    }
+                let unsupported = bs.location.base().is_some_and(|base| {
+                    base.blocks()
+                        .any(|x| !same.get(x.index()).copied().unwrap_or(false))
+                });
+                if unsupported && let Some(s) = same.get_mut(i).filter(|s| **s) {
+                    *s = false;
+                    changed = true;
                 }
             }
             if !changed {
@@ -381,7 +391,9 @@ fn check_single_column(g: &State) -> Result<(), String> {
     if on_table == 1 {
         Ok(())
     } else {
-        Err(format!("{on_table} blocks stand on the table, a column has one"))
+        Err(format!(
+            "{on_table} blocks stand on the table, a column has one"
+        ))
     }
 }
 
@@ -407,7 +419,10 @@ mod tests {
         assert_eq!(set.min_goal_distance, 2);
         for t in &set.tasks {
             assert_eq!(t.distance(&t.goal), 0);
-            assert_eq!(set.possible_tasks(&t.goal).first().copied(), Some(t.name.as_str()));
+            assert_eq!(
+                set.possible_tasks(&t.goal).first().copied(),
+                Some(t.name.as_str())
+            );
         }
         // A start layout is consistent with every task.
         assert_eq!(set.possible_tasks(&flat_start()).len(), 8);
@@ -434,7 +449,10 @@ mod tests {
         let e = file_with(|v| v["tasks"][7]["goal"]["block 3"]["location"] = "block 3".into())
             .unwrap_err()
             .to_string();
-        assert!(e.contains("t.json") && e.contains("Stacking") && e.contains("block 3"), "{e}");
+        assert!(
+            e.contains("t.json") && e.contains("Stacking") && e.contains("block 3"),
+            "{e}"
+        );
 
         let e = file_with(|v| v["tasks"][2]["goal"]["block 4"]["location"] = "block 9".into())
             .unwrap_err()
@@ -448,7 +466,10 @@ mod tests {
         })
         .unwrap_err()
         .to_string();
-        assert!(e.contains("Tuning fork") && e.contains("block 5") && e.contains("held"), "{e}");
+        assert!(
+            e.contains("Tuning fork") && e.contains("block 5") && e.contains("held"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -475,7 +496,10 @@ mod tests {
         })
         .unwrap_err()
         .to_string();
-        assert!(e.contains("Low base tuning fork") && e.contains("base"), "{e}");
+        assert!(
+            e.contains("Low base tuning fork") && e.contains("base"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -1,6 +1,8 @@
 //! The guided planner against exhaustive uniform-cost search over the unpruned rules, on
 //! small cases: same number of steps, same number of non-idle actions.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use step_world::solver::{ArmUse, SolveOptions, solve, solve_exhaustive};
 use step_world::{
     ArmParams, AssistanceParams, BlockId, BlockState, Orientation, State, StepAction, TaskSet,
@@ -24,15 +26,24 @@ fn goal_without(task: &str, blocks: &[u32]) -> (State, step_world::Goal) {
 }
 
 fn compare(start: &State, goal: &step_world::Goal, arms: ArmUse) -> (usize, u32) {
-    let opts = SolveOptions { arms, max_expansions: 3_000_000 };
+    let opts = SolveOptions {
+        arms,
+        max_expansions: 3_000_000,
+    };
     let fast = solve(start, goal, &opts).unwrap();
     let full = solve_exhaustive(start, goal, &opts).unwrap();
     assert_eq!(
         (fast.steps.len(), fast.active_actions()),
         (full.steps.len(), full.active_actions()),
         "guided {:?}\nexhaustive {:?}",
-        fast.steps.iter().map(ToString::to_string).collect::<Vec<_>>(),
-        full.steps.iter().map(ToString::to_string).collect::<Vec<_>>(),
+        fast.steps
+            .iter()
+            .map(ToString::to_string)
+            .collect::<Vec<_>>(),
+        full.steps
+            .iter()
+            .map(ToString::to_string)
+            .collect::<Vec<_>>(),
     );
     assert!(fast.expanded <= full.expanded);
     (fast.steps.len(), fast.active_actions())
@@ -69,7 +80,9 @@ fn a_held_block_and_a_released_arm() {
     // The left arm holds block 4; the right arm has just released block 1 (it stays put).
     let s = apply(
         &s,
-        &"Left: Pick block 4 | Right: Idle".parse::<StepAction>().unwrap(),
+        &"Left: Pick block 4 | Right: Idle"
+            .parse::<StepAction>()
+            .unwrap(),
         &AssistanceParams::NONE,
     )
     .unwrap();

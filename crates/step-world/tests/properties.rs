@@ -1,5 +1,7 @@
 //! Property tests of the world rules, distances and the planner.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use proptest::prelude::*;
 use step_world::solver::{SolveOptions, solve};
 use step_world::{
@@ -18,12 +20,14 @@ fn any_block_state() -> impl Strategy<Value = BlockState> {
         prop::sample::select(TopFace::ALL.to_vec()),
         prop::sample::select(SpecificLocation::ALL.to_vec()),
     )
-        .prop_map(|(location, orientation, top_face, specific_location)| BlockState {
-            location,
-            orientation,
-            top_face,
-            specific_location,
-        })
+        .prop_map(
+            |(location, orientation, top_face, specific_location)| BlockState {
+                location,
+                orientation,
+                top_face,
+                specific_location,
+            },
+        )
 }
 
 fn any_arm_mode() -> impl Strategy<Value = ArmMode> {
@@ -36,8 +40,15 @@ fn any_arm_mode() -> impl Strategy<Value = ArmMode> {
 
 /// Any combination of attributes and arm modes, legal or not.
 fn any_state() -> impl Strategy<Value = State> {
-    (prop::array::uniform5(any_block_state()), any_arm_mode(), any_arm_mode())
-        .prop_map(|(blocks, left, right)| State { blocks, arms: Arms { left, right } })
+    (
+        prop::array::uniform5(any_block_state()),
+        any_arm_mode(),
+        any_arm_mode(),
+    )
+        .prop_map(|(blocks, left, right)| State {
+            blocks,
+            arms: Arms { left, right },
+        })
 }
 
 fn any_step() -> impl Strategy<Value = StepAction> {
@@ -50,8 +61,16 @@ fn start_layout() -> impl Strategy<Value = State> {
     prop::array::uniform5((any::<bool>(), any::<bool>())).prop_map(|v| {
         State::from_blocks(v.map(|(face, par)| {
             BlockState::on_table(
-                if face { Orientation::LieOnFace } else { Orientation::LieOnSide },
-                if par { TopFace::Parallel } else { TopFace::Perpendicular },
+                if face {
+                    Orientation::LieOnFace
+                } else {
+                    Orientation::LieOnSide
+                },
+                if par {
+                    TopFace::Parallel
+                } else {
+                    TopFace::Perpendicular
+                },
             )
         }))
     })
@@ -62,7 +81,11 @@ fn reachable_state() -> impl Strategy<Value = State> {
     (start_layout(), prop::collection::vec(any::<u32>(), 0..25)).prop_map(|(mut s, picks)| {
         let steps: Vec<StepAction> = ArmAction::all()
             .iter()
-            .flat_map(|&l| ArmAction::all().into_iter().map(move |r| StepAction::new(l, r)))
+            .flat_map(|&l| {
+                ArmAction::all()
+                    .into_iter()
+                    .map(move |r| StepAction::new(l, r))
+            })
             .collect();
         for p in picks {
             let mut all = Vec::new();
@@ -162,8 +185,16 @@ fn every_task_is_reachable_from_200_start_layouts() {
         let start = State::from_blocks([0; 5].map(|_| {
             let r = next();
             BlockState::on_table(
-                if r & 1 == 0 { Orientation::LieOnFace } else { Orientation::LieOnSide },
-                if r & 2 == 0 { TopFace::Parallel } else { TopFace::Perpendicular },
+                if r & 1 == 0 {
+                    Orientation::LieOnFace
+                } else {
+                    Orientation::LieOnSide
+                },
+                if r & 2 == 0 {
+                    TopFace::Parallel
+                } else {
+                    TopFace::Perpendicular
+                },
             )
         }));
         for t in &set.tasks {

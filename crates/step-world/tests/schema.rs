@@ -1,10 +1,12 @@
 //! The state's JSON Schema: its exact form (snapshot), OpenAI strict-mode rules, and that it
 //! accepts real states and rejects broken ones (checked with a JSON-Schema validator).
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use serde_json::Value;
+use step_world::TaskSet;
 use step_world::schema::state_schema;
 use step_world::task::flat_start;
-use step_world::TaskSet;
 
 #[test]
 fn schema_snapshot() {
@@ -16,13 +18,28 @@ fn schema_snapshot() {
 fn check_strict(v: &Value, path: &str) {
     match v {
         Value::Object(m) => {
-            for bad in ["format", "default", "$schema", "oneOf", "const", "minLength", "pattern"] {
-                assert!(!m.contains_key(bad), "{path}: `{bad}` is not allowed in strict mode");
+            for bad in [
+                "format",
+                "default",
+                "$schema",
+                "oneOf",
+                "const",
+                "minLength",
+                "pattern",
+            ] {
+                assert!(
+                    !m.contains_key(bad),
+                    "{path}: `{bad}` is not allowed in strict mode"
+                );
             }
             if m.get("type") == Some(&Value::from("object")) {
                 let props = m["properties"].as_object().expect("properties");
-                let req: Vec<&str> =
-                    m["required"].as_array().unwrap().iter().map(|x| x.as_str().unwrap()).collect();
+                let req: Vec<&str> = m["required"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_str().unwrap())
+                    .collect();
                 let mut keys: Vec<&str> = props.keys().map(String::as_str).collect();
                 let mut req_sorted = req.clone();
                 keys.sort();
@@ -49,7 +66,11 @@ fn real_states_validate_and_broken_ones_do_not() {
     let schema = state_schema();
     let validator = jsonschema::validator_for(&schema).unwrap();
     let set = TaskSet::builtin().unwrap();
-    let mut states: Vec<Value> = set.tasks.iter().map(|t| serde_json::to_value(t.goal).unwrap()).collect();
+    let mut states: Vec<Value> = set
+        .tasks
+        .iter()
+        .map(|t| serde_json::to_value(t.goal).unwrap())
+        .collect();
     states.push(serde_json::to_value(flat_start()).unwrap());
     for s in &states {
         assert!(validator.is_valid(s), "{s}");
@@ -63,7 +84,10 @@ fn real_states_validate_and_broken_ones_do_not() {
     let mut bad_block = states[0].clone();
     bad_block["block 2"]["location"] = "block 7".into();
     let mut no_field = states[0].clone();
-    no_field["block 4"].as_object_mut().unwrap().remove("top_face");
+    no_field["block 4"]
+        .as_object_mut()
+        .unwrap()
+        .remove("top_face");
     for broken in [missing, extra, bad_enum, bad_block, no_field] {
         assert!(!validator.is_valid(&broken), "{broken}");
     }
