@@ -235,27 +235,7 @@ struct ArmPlan {
 
 /// The goal placement of `b` in `goal`: the place action and its parameters.
 fn goal_placement(goal: &State, b: BlockId) -> Option<(ArmAction, ArmParams)> {
-    let g = goal.block(b);
-    let action = match (g.location, g.orientation) {
-        (Location::Table, Orientation::Stand) => ArmAction::Stand(b),
-        (Location::Table, Orientation::LieOnFace) => ArmAction::Lie(b),
-        (Location::Table, Orientation::LieOnSide) => ArmAction::SideLie(b),
-        (Location::On(_), Orientation::Stand) => ArmAction::StandOnBlock(b),
-        (Location::On(_), Orientation::LieOnFace) => ArmAction::LieOnBlock(b),
-        (Location::On(_), Orientation::LieOnSide) => ArmAction::SideLieOnBlock(b),
-        _ => return None,
-    };
-    let params = match g.location {
-        Location::On(base) => ArmParams::OnBlock {
-            base,
-            spot: g.specific_location,
-            top_face: g.top_face,
-        },
-        _ => ArmParams::Table {
-            top_face: g.top_face,
-        },
-    };
-    Some((action, params))
+    step_world::rules::placement_into(b, goal.block(b))
 }
 
 /// Put `b` down on the table lying as given (a put-back or a back-off).
@@ -405,14 +385,7 @@ impl<R: Rng + ?Sized> Run<'_, R> {
     fn wrong_placement(&mut self, side: Side, b: BlockId) -> Option<(ArmAction, ArmParams)> {
         let goal = *self.goal.block(b);
         let mut cands = Vec::new();
-        for action in [
-            ArmAction::Stand(b),
-            ArmAction::Lie(b),
-            ArmAction::SideLie(b),
-            ArmAction::StandOnBlock(b),
-            ArmAction::LieOnBlock(b),
-            ArmAction::SideLieOnBlock(b),
-        ] {
+        for action in ArmAction::placements(b) {
             let on_block = matches!(action.placement(), Some((_, _, PlaceTarget::OnBlock)));
             if on_block && goal.location.base().is_none() {
                 continue;

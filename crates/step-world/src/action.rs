@@ -88,6 +88,19 @@ impl ArmAction {
         }
     }
 
+    /// The six place actions for block `b`: table placements first, then on-block ones.
+    pub fn placements(b: BlockId) -> [ArmAction; 6] {
+        use ArmAction::*;
+        [
+            Stand(b),
+            Lie(b),
+            SideLie(b),
+            StandOnBlock(b),
+            LieOnBlock(b),
+            SideLieOnBlock(b),
+        ]
+    }
+
     /// Is this anything but `Idle`?
     pub fn is_active(self) -> bool {
         self != ArmAction::Idle

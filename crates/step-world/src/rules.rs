@@ -437,6 +437,32 @@ pub fn apply(
     combine(state, step, left, right)
 }
 
+/// The place action and parameters that put block `b` into the state `target` (its
+/// location, orientation, top face and spot); `None` for a held target. Builders of goals
+/// use it: the construction check of the task file, the simulated operators.
+pub fn placement_into(b: BlockId, target: &BlockState) -> Option<(ArmAction, ArmParams)> {
+    let action = match (target.location, target.orientation) {
+        (Location::Table, Orientation::Stand) => ArmAction::Stand(b),
+        (Location::Table, Orientation::LieOnFace) => ArmAction::Lie(b),
+        (Location::Table, Orientation::LieOnSide) => ArmAction::SideLie(b),
+        (Location::On(_), Orientation::Stand) => ArmAction::StandOnBlock(b),
+        (Location::On(_), Orientation::LieOnFace) => ArmAction::LieOnBlock(b),
+        (Location::On(_), Orientation::LieOnSide) => ArmAction::SideLieOnBlock(b),
+        _ => return None,
+    };
+    let params = match target.location {
+        Location::On(base) => ArmParams::OnBlock {
+            base,
+            spot: target.specific_location,
+            top_face: target.top_face,
+        },
+        _ => ArmParams::Table {
+            top_face: target.top_face,
+        },
+    };
+    Some((action, params))
+}
+
 /// Every assistance parameter set an arm's action could take, valid or not, in a fixed
 /// order: the candidates that [`outcomes`] filters with the rules.
 pub fn candidate_params(action: ArmAction) -> Vec<ArmParams> {

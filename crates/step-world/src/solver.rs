@@ -162,14 +162,7 @@ fn arm_actions(mode: ArmMode) -> Vec<ArmAction> {
     let mut v = vec![ArmAction::Idle];
     match mode {
         ArmMode::Free => v.extend(BlockId::ALL.iter().map(|&b| ArmAction::Pick(b))),
-        ArmMode::Holding(b) => v.extend([
-            ArmAction::Stand(b),
-            ArmAction::Lie(b),
-            ArmAction::SideLie(b),
-            ArmAction::StandOnBlock(b),
-            ArmAction::LieOnBlock(b),
-            ArmAction::SideLieOnBlock(b),
-        ]),
+        ArmMode::Holding(b) => v.extend(ArmAction::placements(b)),
         ArmMode::Released(_) => v.push(ArmAction::Withdraw),
     }
     v

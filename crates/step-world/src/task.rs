@@ -25,7 +25,7 @@ use crate::action::{ArmAction, StepAction};
 use crate::block::{BlockId, BlockState, Location, Orientation, TopFace, normalise};
 use crate::distance::Goal;
 use crate::error::WorldError;
-use crate::rules::{ArmParams, AssistanceParams, apply};
+use crate::rules::{ArmParams, AssistanceParams, apply, placement_into};
 use crate::state::State;
 
 /// The built-in block scenario's task file.
@@ -286,26 +286,8 @@ pub fn build_order(goal: &State) -> Result<Vec<(StepAction, AssistanceParams)>, 
     let mut s = flat_start();
     let mut steps = Vec::new();
     for b in order {
-        let g = goal.block(b);
-        let place = match (g.location, g.orientation) {
-            (Location::Table, Orientation::Stand) => ArmAction::Stand(b),
-            (Location::Table, Orientation::LieOnFace) => ArmAction::Lie(b),
-            (Location::Table, Orientation::LieOnSide) => ArmAction::SideLie(b),
-            (Location::On(_), Orientation::Stand) => ArmAction::StandOnBlock(b),
-            (Location::On(_), Orientation::LieOnFace) => ArmAction::LieOnBlock(b),
-            (Location::On(_), Orientation::LieOnSide) => ArmAction::SideLieOnBlock(b),
-            _ => return Err(format!("block {b} is not placed")),
-        };
-        let params = match g.location {
-            Location::On(base) => ArmParams::OnBlock {
-                base,
-                spot: g.specific_location,
-                top_face: g.top_face,
-            },
-            _ => ArmParams::Table {
-                top_face: g.top_face,
-            },
-        };
+        let (place, params) =
+            placement_into(b, goal.block(b)).ok_or_else(|| format!("block {b} is not placed"))?;
         for (action, p) in [
             (ArmAction::Pick(b), ArmParams::None),
             (place, params),
