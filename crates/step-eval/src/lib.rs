@@ -1,1 +1,10 @@
-//! placeholder
+//! # step-eval: the evaluation of STEP (paper §IV)
+//!
+//! * [`handover`] — cut a recorded instance at `x` % completion into a hand-over with its
+//!   ground truth, and the dataset's example pool as in-context examples.
+
+mod error;
+pub mod handover;
+
+pub use error::EvalError;
+pub use handover::{EXAMPLE_COMPLETION_PCT, cut, example_pool, hand_over};

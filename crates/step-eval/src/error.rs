@@ -1,0 +1,75 @@
+//! The one error type of the evaluation layer.
+
+/// Everything that can go wrong preparing, running or reporting an evaluation. Each
+/// variant names what a user needs to act: the file, the instance, the setting.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// The dataset could not be read.
+    #[error("dataset: {0}")]
+    Dataset(#[from] step_sim::dataset::DatasetError),
+    /// A file that cannot be read or written.
+    #[error("{file}: {message}")]
+    Io {
+        /// The file.
+        file: String,
+        /// What happened.
+        message: String,
+    },
+    /// An instance that cannot be cut at the requested completion.
+    #[error("instance {instance}: {message}")]
+    Instance {
+        /// Its id.
+        instance: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A setting that cannot work.
+    #[error("config: {field}: {message}")]
+    Config {
+        /// The setting.
+        field: String,
+        /// Why.
+        message: String,
+    },
+    /// The run directory holds a run made with another configuration.
+    #[error(
+        "{run}: the run was started with another configuration ({difference}); use a new --out directory"
+    )]
+    ConfigMismatch {
+        /// The run directory.
+        run: String,
+        /// What differs.
+        difference: String,
+    },
+    /// The results database.
+    #[error("results database {file}: {message}")]
+    Db {
+        /// The database file.
+        file: String,
+        /// What happened.
+        message: String,
+    },
+    /// The model layer (configuration, client, cache).
+    #[error("model: {0}")]
+    Llm(#[from] step_llm::LlmError),
+    /// The planner could not be built.
+    #[error("planner: {0}")]
+    Planner(#[from] step_planner::PlannerError),
+}
+
+impl EvalError {
+    pub(crate) fn io(file: &std::path::Path, e: impl std::fmt::Display) -> Self {
+        EvalError::Io {
+            file: file.display().to_string(),
+            message: e.to_string(),
+        }
+    }
+
+    #[allow(dead_code)] // used by the run module
+    pub(crate) fn db(file: &std::path::Path, e: impl std::fmt::Display) -> Self {
+        EvalError::Db {
+            file: file.display().to_string(),
+            message: e.to_string(),
+        }
+    }
+}

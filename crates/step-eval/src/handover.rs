@@ -1,0 +1,112 @@
+//! Cutting a recorded instance into a hand-over (SPEC §6).
+//!
+//! At task completion `x` % the operator has done the first `k = round(x·n/100)` of its
+//! `n` steps, clamped to `1..=n−1` so that something was done and something remains. The
+//! planner is given `A_1..A_k` and the image `I_k`; the evaluation keeps the ground truth
+//! (`T`, `S_k`, `A_{k+1}..A_n`).
+
+use std::sync::Arc;
+
+use step_planner::{Example, ExamplePool, GroundTruth, HandOver};
+use step_sim::dataset::{Dataset, Instance};
+
+use crate::error::EvalError;
+
+/// Completion at which example-pool instances are cut for the in-context examples.
+pub const EXAMPLE_COMPLETION_PCT: u32 = 50;
+
+/// `k = round(pct·n/100)` (halves round up), clamped to `1..=n−1`. For `n < 2` there is
+/// no such `k`; the result is then `min(1, n)` and [`hand_over`] refuses the instance.
+pub fn cut(n: usize, pct: u32) -> usize {
+    if n < 2 {
+        return n.min(1);
+    }
+    let k = (n as u64 * u64::from(pct) + 50) / 100;
+    let k = usize::try_from(k).unwrap_or(n);
+    k.clamp(1, n - 1)
+}
+
+fn read_image(ds: &Dataset, inst: &Instance, k: usize) -> Result<Vec<u8>, EvalError> {
+    let path = ds.image_path(inst, k).ok_or_else(|| EvalError::Instance {
+        instance: inst.id.clone(),
+        message: format!("no image I_{k}: the dataset has no images (generate it with images)"),
+    })?;
+    std::fs::read(&path).map_err(|e| EvalError::io(&path, e))
+}
+
+/// The hand-over of `inst` at `completion_pct` %, with its ground truth.
+pub fn hand_over(
+    ds: &Dataset,
+    inst: &Instance,
+    completion_pct: u32,
+) -> Result<HandOver, EvalError> {
+    let n = inst.len();
+    if n < 2 {
+        return Err(EvalError::Instance {
+            instance: inst.id.clone(),
+            message: format!("{n} recorded steps: a hand-over needs at least 2"),
+        });
+    }
+    let k = cut(n, completion_pct);
+    let state = *inst.state(k).ok_or_else(|| EvalError::Instance {
+        instance: inst.id.clone(),
+        message: format!("no state S_{k}"),
+    })?;
+    let image_png = read_image(ds, inst, k)?;
+    let truth = GroundTruth {
+        task: inst.task.clone(),
+        state,
+        remaining: inst.remaining(k).to_vec(),
+        completion: k as f64 / n as f64,
+    };
+    Ok(HandOver {
+        actions: inst.history(k).to_vec(),
+        image_png,
+        ground_truth: Some(Arc::new(truth)),
+    })
+}
+
+/// The dataset's example pool as in-context examples, each cut at
+/// [`EXAMPLE_COMPLETION_PCT`] % with its image `I_k`. Instances with fewer than two steps
+/// are skipped (they cannot be cut).
+pub fn example_pool(ds: &Dataset) -> Result<ExamplePool, EvalError> {
+    let mut examples = Vec::new();
+    for inst in ds.example_pool() {
+        if inst.len() < 2 {
+            continue;
+        }
+        let k = cut(inst.len(), EXAMPLE_COMPLETION_PCT);
+        examples.push(Example {
+            id: inst.id.clone(),
+            task: inst.task.clone(),
+            actions: inst.history(k).to_vec(),
+            image_png: read_image(ds, inst, k)?,
+            states: inst.states.clone(),
+            remaining: inst.remaining(k).to_vec(),
+        });
+    }
+    Ok(ExamplePool::new(examples))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cut_rounds_and_clamps() {
+        assert_eq!(cut(10, 30), 3);
+        assert_eq!(cut(10, 50), 5);
+        assert_eq!(cut(10, 90), 9);
+        // round half up: 7 * 50 / 100 = 3.5 -> 4
+        assert_eq!(cut(7, 50), 4);
+        assert_eq!(cut(7, 30), 2); // 2.1
+        assert_eq!(cut(7, 90), 6); // 6.3
+        // clamped to 1..=n-1
+        assert_eq!(cut(3, 0), 1);
+        assert_eq!(cut(3, 10), 1);
+        assert_eq!(cut(3, 100), 2);
+        assert_eq!(cut(2, 90), 1);
+        assert_eq!(cut(1, 50), 1);
+        assert_eq!(cut(0, 50), 0);
+    }
+}
