@@ -5,6 +5,7 @@
 
 mod error;
 pub mod handover;
+pub mod metrics;
 
 pub use error::EvalError;
 pub use handover::{EXAMPLE_COMPLETION_PCT, cut, example_pool, hand_over};
