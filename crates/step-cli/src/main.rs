@@ -12,6 +12,7 @@ use clap::{Parser, Subcommand};
 mod dataset_cmd;
 mod domain_cmd;
 mod model_cmd;
+mod plan_cmd;
 mod render_cmd;
 
 /// STEP: state-aware task estimation and planning for human-robot hand-overs.
@@ -30,6 +31,8 @@ enum Command {
     /// Synthetic datasets: generate, check, stats.
     #[command(subcommand)]
     Dataset(dataset_cmd::DatasetCmd),
+    /// Plan one hand-over with STEP or the baseline (sim, oracle or a real model).
+    Plan(Box<plan_cmd::PlanArgs>),
     /// Render a state as the workstation camera sees it (PNG).
     Render(render_cmd::RenderArgs),
     /// Model endpoints.
@@ -56,6 +59,7 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Domain(cmd) => domain_cmd::run(cmd),
         Command::Dataset(cmd) => dataset_cmd::run(cmd),
+        Command::Plan(args) => plan_cmd::run(args),
         Command::Render(args) => render_cmd::run(args),
         Command::Model(ModelCmd::Ping { model, config }) => {
             model_cmd::run_ping(model.as_deref(), config.as_deref())

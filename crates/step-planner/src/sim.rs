@@ -233,7 +233,7 @@ pub struct SimModel {
 }
 
 /// The refusal message for a request without ground truth.
-pub const NEEDS_INSTANCE: &str = "the simulated model needs a dataset instance; use --model oracle or a real model for your own image";
+pub const NEEDS_INSTANCE: &str = "the simulated model needs a dataset instance (--dataset DIR --instance ID); for your own image use a real model (--model PROFILE)";
 
 impl SimModel {
     /// A simulated model with `seed` and `profile` over `tasks`.

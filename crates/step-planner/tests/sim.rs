@@ -106,7 +106,7 @@ async fn refuses_without_ground_truth() {
         ))
         .await
         .unwrap_err();
-    assert!(e.to_string().contains("use --model oracle"), "{e}");
+    assert!(e.to_string().contains("use a real model"), "{e}");
 }
 
 #[tokio::test]

@@ -1,0 +1,324 @@
+//! `step plan`: run STEP or the baseline on one hand-over.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use step_llm::{
+    CacheMode, CachedModel, ChatModel, OpenAiClient, Recorder, ResponseCache, Selection,
+    StepConfig, process_env,
+};
+use step_planner::{
+    ExamplePool, HandOver, Method, PipelineConfig, PlanResult, Planner, SimProfile,
+};
+use step_sim::dataset::Dataset;
+use step_world::{State, StepAction, TaskSet};
+
+/// `step plan`.
+#[derive(Args)]
+pub struct PlanArgs {
+    /// The operator's steps so far, one per line (`Left: <action> | Right: <action>`).
+    #[arg(long, conflicts_with = "dataset", requires = "image")]
+    actions: Option<PathBuf>,
+    /// The workstation image after those steps (PNG).
+    #[arg(long, conflicts_with = "dataset")]
+    image: Option<PathBuf>,
+    /// A dataset directory to take the hand-over from (with --instance and --completion).
+    #[arg(long, requires = "instance")]
+    dataset: Option<PathBuf>,
+    /// Instance id in the dataset.
+    #[arg(long)]
+    instance: Option<String>,
+    /// Task completion % at the hand-over (the first round(x·n/100) steps are given).
+    #[arg(long, default_value_t = 50)]
+    completion: u32,
+    /// A dataset whose example pool gives the in-context examples (default: the
+    /// hand-over's dataset; none for --actions/--image).
+    #[arg(long)]
+    examples: Option<PathBuf>,
+    /// `step` or `baseline`.
+    #[arg(long, default_value = "step")]
+    method: String,
+    /// A model profile from step.toml, `sim` (the simulated model) or `oracle` (ground
+    /// truth + symbolic planner). Default: `sim` when no endpoint is configured.
+    #[arg(long)]
+    model: Option<String>,
+    /// Config file (default: $STEP_CONFIG, ./step.toml, the built-in profiles).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Maximum rollouts.
+    #[arg(long, default_value_t = 3)]
+    rollouts: u32,
+    /// Seed of the simulated model.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Response cache for real models.
+    #[arg(long, default_value = "step-cache.sqlite")]
+    cache: PathBuf,
+    /// Neither read nor write the cache.
+    #[arg(long)]
+    no_cache: bool,
+    /// Ask again and overwrite cached answers.
+    #[arg(long)]
+    refresh: bool,
+    /// Render the current and every predicted state side by side to this PNG.
+    #[arg(long)]
+    storyboard: Option<PathBuf>,
+    /// Print the result as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Which estimator `--model` names.
+enum ModelChoice {
+    Sim,
+    Oracle,
+    Profile(Option<String>),
+}
+
+fn choose_model(flag: Option<&str>) -> ModelChoice {
+    match flag {
+        Some("sim") => ModelChoice::Sim,
+        Some("oracle") => ModelChoice::Oracle,
+        Some(p) => ModelChoice::Profile(Some(p.to_string())),
+        None if process_env("OPENAI_API_KEY").is_some()
+            || process_env("OPENAI_BASE_URL").is_some() =>
+        {
+            ModelChoice::Profile(None)
+        }
+        None => {
+            eprintln!(
+                "note: no model endpoint is configured (OPENAI_API_KEY / OPENAI_BASE_URL): using the simulated model"
+            );
+            ModelChoice::Sim
+        }
+    }
+}
+
+/// Run `step plan`; returns the exit code.
+pub fn run(args: &PlanArgs) -> Result<i32> {
+    let tasks = Arc::new(TaskSet::builtin()?);
+    let method: Method = args.method.parse().map_err(anyhow::Error::msg)?;
+    let (hand_over, truth_state, pool) = load_hand_over(args)?;
+    let recorder = Recorder::new();
+    let config = PipelineConfig {
+        max_rollouts: args.rollouts,
+        ..PipelineConfig::default()
+    };
+    let step_config = StepConfig::discover(args.config.as_deref())?;
+    let choice = choose_model(args.model.as_deref());
+    if hand_over.ground_truth.is_none() && !matches!(choice, ModelChoice::Profile(_)) {
+        bail!("{}", step_planner::sim::NEEDS_INSTANCE);
+    }
+    let planner = match choice {
+        ModelChoice::Sim => Planner::sim(
+            args.seed,
+            SimProfile::default(),
+            recorder.clone(),
+            tasks.clone(),
+            pool,
+            config,
+        )?,
+        ModelChoice::Oracle => Planner::oracle(tasks.clone()),
+        ModelChoice::Profile(name) => {
+            step_llm::install_crypto_provider();
+            let client = OpenAiClient::from_config(&step_config, name.as_deref(), &process_env)?;
+            let mode = if args.no_cache {
+                CacheMode::NoCache
+            } else if args.refresh {
+                CacheMode::Refresh
+            } else {
+                CacheMode::Normal
+            };
+            let cache = ResponseCache::open(&args.cache)?;
+            let model: Arc<dyn ChatModel> =
+                Arc::new(CachedModel::new(Arc::new(client), cache, mode));
+            Planner::llm(
+                model,
+                recorder.clone(),
+                Selection::MaxLogprob,
+                tasks.clone(),
+                pool,
+                config,
+            )?
+        }
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    let started = Instant::now();
+    let result = runtime.block_on(planner.run(method, &hand_over))?;
+    let wall = started.elapsed();
+    let summary = recorder.summary(&step_config.prices);
+    if let Some(path) = &args.storyboard {
+        write_storyboard(path, truth_state.as_ref(), &result)?;
+    }
+    if args.json {
+        let v = serde_json::json!({ "result": result, "calls": summary_json(&summary), "wall_ms": wall.as_millis() as u64 });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        print_human(&tasks, &result, &summary, wall);
+    }
+    Ok(if result.failures.is_empty() { 0 } else { 1 })
+}
+
+fn summary_json(s: &step_llm::CallSummary) -> serde_json::Value {
+    serde_json::json!({
+        "calls": s.calls, "cache_hits": s.cache_hits, "errors": s.errors,
+        "tokens_in": s.tokens_in, "tokens_out": s.tokens_out, "cost_usd": s.cost_usd,
+        "critical_path_ms": s.critical_path_ms, "total_latency_ms": s.total_latency_ms,
+    })
+}
+
+type Loaded = (HandOver, Option<State>, Arc<ExamplePool>);
+
+fn load_hand_over(args: &PlanArgs) -> Result<Loaded> {
+    let pool_from = |dir: &PathBuf| -> Result<ExamplePool> {
+        let ds = Dataset::load(dir).with_context(|| format!("{}", dir.display()))?;
+        Ok(step_eval::handover::example_pool(&ds)?)
+    };
+    if let Some(dir) = &args.dataset {
+        let ds = Dataset::load(dir).with_context(|| format!("{}", dir.display()))?;
+        let id = args.instance.as_deref().unwrap_or_default();
+        let Some(inst) = ds.instances.iter().find(|i| i.id == id) else {
+            bail!("{}: no instance `{id}`", dir.display());
+        };
+        let h = step_eval::handover::hand_over(&ds, inst, args.completion)?;
+        let truth = h.ground_truth.as_ref().map(|g| g.state);
+        let pool = match &args.examples {
+            Some(e) => pool_from(e)?,
+            None => step_eval::handover::example_pool(&ds)?,
+        };
+        return Ok((h, truth, Arc::new(pool)));
+    }
+    let (Some(actions), Some(image)) = (&args.actions, &args.image) else {
+        bail!("give a hand-over: --actions A.txt --image I.png, or --dataset DIR --instance ID");
+    };
+    let text = std::fs::read_to_string(actions)
+        .with_context(|| format!("cannot read {}", actions.display()))?;
+    let steps = StepAction::parse_lines(&text).with_context(|| format!("{}", actions.display()))?;
+    let png = std::fs::read(image).with_context(|| format!("cannot read {}", image.display()))?;
+    let pool = match &args.examples {
+        Some(e) => pool_from(e)?,
+        None => ExamplePool::new(Vec::new()),
+    };
+    Ok((
+        HandOver {
+            actions: steps,
+            image_png: png,
+            ground_truth: None,
+        },
+        None,
+        Arc::new(pool),
+    ))
+}
+
+fn write_storyboard(path: &PathBuf, truth: Option<&State>, r: &PlanResult) -> Result<()> {
+    let mut states = Vec::new();
+    let mut labels = Vec::new();
+    if let Some(t) = truth {
+        states.push(*t);
+        labels.push("ground truth S_k".to_string());
+    }
+    for (i, s) in r.states.iter().enumerate() {
+        let d = r
+            .d_t
+            .get(i)
+            .map(|d| format!(" d_T {d}"))
+            .unwrap_or_default();
+        let label = if i == 0 {
+            format!("estimated S_k{d}")
+        } else {
+            format!("after step {i}{d}")
+        };
+        // A model may predict a state that cannot exist; it has no layout to draw.
+        if let Err(e) = s.validate() {
+            eprintln!("storyboard: {label} is not drawn: {e}");
+            continue;
+        }
+        states.push(*s);
+        labels.push(label);
+    }
+    if states.is_empty() {
+        bail!("nothing to draw: the plan has no states");
+    }
+    let png = step_sim::render::storyboard_png(
+        &states,
+        &labels,
+        &step_sim::render::RenderOptions::default(),
+    )?;
+    std::fs::write(path, png).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+fn print_human(
+    tasks: &TaskSet,
+    r: &PlanResult,
+    s: &step_llm::CallSummary,
+    wall: std::time::Duration,
+) {
+    println!("method: {}   model: {}", r.method, r.label);
+    println!("task:   {}", r.task.as_deref().unwrap_or("(not estimated)"));
+    if let Some(state) = &r.state {
+        println!("current state:");
+        println!("  block    location       orientation  top_face       specific_location");
+        for (b, bs) in state.iter() {
+            println!(
+                "  {:<8} {:<14} {:<12} {:<14} {}",
+                format!("block {b}"),
+                bs.location.to_string(),
+                bs.orientation.to_string(),
+                bs.top_face.to_string(),
+                bs.specific_location
+            );
+        }
+    }
+    let task = r.task.as_deref().and_then(|t| tasks.get(t).ok());
+    if let (Some(t), Some(s0)) = (task, r.states.first()) {
+        println!("d_T now: {}", t.distance(s0));
+    }
+    println!("plan ({} steps):", r.steps.len());
+    for (i, step) in r.steps.iter().enumerate() {
+        let d = r
+            .d_t
+            .get(i + 1)
+            .map(|d| format!("  [d_T {d}]"))
+            .unwrap_or_default();
+        let flag = if r.flags.contains(&i) {
+            "  (no outcome reaches the predicted state)"
+        } else {
+            ""
+        };
+        println!("  {:>2}. {step}{d}{flag}", i + 1);
+        if let Some(Some(p)) = r.params.get(i) {
+            for (side, ap) in [("left", p.left), ("right", p.right)] {
+                if ap != step_world::ArmParams::None {
+                    println!("        {side}: {ap}");
+                }
+            }
+        }
+    }
+    for f in &r.failures {
+        println!(
+            "stage failure: {} after {} attempt(s): {}",
+            f.stage, f.attempts, f.error
+        );
+    }
+    println!(
+        "calls: {} ({} cached, {} failed), tokens in/out: {}/{}, model time (critical path): {:.2} s, wall: {:.2} s, cost: ${:.4}",
+        s.calls,
+        s.cache_hits,
+        s.errors,
+        s.tokens_in,
+        s.tokens_out,
+        s.critical_path_ms as f64 / 1e3,
+        wall.as_secs_f64(),
+        s.cost_usd
+    );
+    if r.label.contains("simulated") {
+        println!("(simulated model: these figures are not an LLM's)");
+    }
+}

@@ -1,0 +1,165 @@
+//! `step plan` and `step dataset` end to end, through the binary, on a small generated
+//! dataset.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn step(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_step"))
+        .args(args)
+        .env_remove("OPENAI_API_KEY")
+        .env_remove("OPENAI_BASE_URL")
+        .output()
+        .unwrap()
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn dataset(dir: &Path) {
+    let out = step(&[
+        "dataset",
+        "generate",
+        "--out",
+        dir.to_str().unwrap(),
+        "--instances",
+        "8",
+        "--seed",
+        "3",
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let check = step(&["dataset", "check", dir.to_str().unwrap()]);
+    assert!(check.status.success(), "{}", text(&check.stdout));
+}
+
+#[test]
+fn plan_on_a_dataset_instance_with_sim_oracle_and_the_baseline() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("ds");
+    dataset(&ds);
+    let d = ds.to_str().unwrap();
+    // sim is the default without an endpoint, and says so.
+    let board = tmp.path().join("board.png");
+    let out = step(&[
+        "plan",
+        "--dataset",
+        d,
+        "--instance",
+        "0005",
+        "--completion",
+        "50",
+        "--json",
+        "--storyboard",
+        board.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.code() == Some(0) || out.status.code() == Some(1),
+        "{}",
+        text(&out.stderr)
+    );
+    assert!(text(&out.stderr).contains("using the simulated model"));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["result"]["label"], "simulated model");
+    assert_eq!(v["result"]["method"], "step");
+    assert!(
+        v["calls"]["calls"].as_u64().unwrap() >= 8,
+        "task, regions, 5 blocks, format, ..."
+    );
+    let png = std::fs::read(&board).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    // Same seed, same plan.
+    let again = step(&[
+        "plan",
+        "--dataset",
+        d,
+        "--instance",
+        "0005",
+        "--completion",
+        "50",
+        "--json",
+    ]);
+    let w: serde_json::Value = serde_json::from_slice(&again.stdout).unwrap();
+    assert_eq!(v["result"], w["result"]);
+
+    let out = step(&[
+        "plan",
+        "--dataset",
+        d,
+        "--instance",
+        "0005",
+        "--model",
+        "oracle",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["result"]["d_t"].as_array().unwrap().last().unwrap(), 0);
+
+    let out = step(&[
+        "plan",
+        "--dataset",
+        d,
+        "--instance",
+        "0005",
+        "--method",
+        "baseline",
+        "--model",
+        "sim",
+    ]);
+    let o = text(&out.stdout);
+    assert!(
+        o.contains("method: baseline") && o.contains("simulated model"),
+        "{o}"
+    );
+}
+
+#[test]
+fn plan_on_own_files_refuses_sim_and_names_bad_input() {
+    let tmp = tempfile::tempdir().unwrap();
+    let a = tmp.path().join("a.txt");
+    std::fs::write(&a, "Left: Pick block 1 | Right: Idle\n").unwrap();
+    let img = tmp.path().join("i.png");
+    std::fs::write(&img, step_llm::tiny_png().unwrap()).unwrap();
+    let out = step(&[
+        "plan",
+        "--actions",
+        a.to_str().unwrap(),
+        "--image",
+        img.to_str().unwrap(),
+        "--model",
+        "sim",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out.stderr).contains("needs a dataset instance"),
+        "{}",
+        text(&out.stderr)
+    );
+
+    std::fs::write(&a, "Left: Pick block 9 | Right: Idle\n").unwrap();
+    let out = step(&[
+        "plan",
+        "--actions",
+        a.to_str().unwrap(),
+        "--image",
+        img.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let e = text(&out.stderr);
+    assert!(
+        e.contains("a.txt") && e.contains("line 1") && e.contains("Pick block 9"),
+        "{e}"
+    );
+
+    let out = step(&[
+        "plan",
+        "--dataset",
+        tmp.path().join("none").to_str().unwrap(),
+        "--instance",
+        "0001",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+}
