@@ -106,7 +106,7 @@ impl fmt::Display for Side {
     }
 }
 
-/// What a placed block rests on: one block, or two blocks it spans **[ext]**.
+/// What a placed block rests on: one block, or two blocks it spans **\[ext\]**.
 ///
 /// A span is stored with its two blocks in increasing order, so `blocks 2,1` and
 /// `blocks 1,2` are the same location.

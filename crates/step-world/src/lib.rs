@@ -9,7 +9,7 @@
 //! * [`action`] — the nine arm actions and the two-arm [`StepAction`], with their texts;
 //! * [`rules`] — the executability rules: [`apply`] and [`outcomes`], the single source of
 //!   truth used by the simulator, the executor and the planners;
-//! * [`distance`] — `d`, the relabeling-invariant `d_T`, and `Tp` consistency;
+//! * [`distance`](mod@distance) — `d`, the relabeling-invariant `d_T`, and `Tp` consistency;
 //! * [`task`] — the tasks as data (`scenarios/blocks/tasks.json`), validated at load;
 //! * [`schema`] — the JSON Schema of the state, fit for OpenAI strict structured outputs;
 //! * [`solver`] — an optimal symbolic planner (two arms or one);

@@ -1,4 +1,4 @@
-//! PDDL export **[ext]**: the rules as a STRIPS domain, so classical planners can
+//! PDDL export **\[ext\]**: the rules as a STRIPS domain, so classical planners can
 //! cross-check them.
 //!
 //! The domain has one arm acting per action (a sequential plan; the two-arm step is a

@@ -18,7 +18,7 @@
 //!   `left` and `right`; `left` and `right` are small spots that take a standing block or a
 //!   lying block that crosses the base (its top face differs from the base's). A spot is free
 //!   when no block rests there or at a colliding spot.
-//! * **Spans [ext].** A lying block may rest across two bases (`blocks N,M`) of equal top
+//! * **Spans \[ext\].** A lying block may rest across two bases (`blocks N,M`) of equal top
 //!   height, taking the `center` of both.
 //! * **Two arms in one step** evaluate their preconditions on the state before the step.
 //!   They must not name the same block, must not place onto a block the other arm picks or

@@ -237,9 +237,9 @@ fn arm_cost(mode: ArmMode, j: u32) -> Option<u32> {
 ///
 /// For each relabeled goal: the blocks that must still move are those not in their role,
 /// plus those resting (transitively) on one that must move. Each must be placed, so the
-/// arms' pick/place/withdraw cycles split them ([`arm_cost`]); and a chain of such blocks
+/// arms' pick/place/withdraw cycles split them (`arm_cost`); and a chain of such blocks
 /// stacked in the goal is placed one level after the other, each arm at its own pace
-/// ([`chain_time`]). The bound is the larger of the two, minimised over relabelings.
+/// (`chain_time`). The bound is the larger of the two, minimised over relabelings.
 pub fn lower_bound(state: &State, goal: &Goal, arms: ArmUse) -> Option<u32> {
     bounds(state, &GoalTable::new(goal), arms).map(|(steps, _)| steps)
 }
