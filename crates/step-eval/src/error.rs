@@ -65,7 +65,6 @@ impl EvalError {
         }
     }
 
-    #[allow(dead_code)] // used by the run module
     pub(crate) fn db(file: &std::path::Path, e: impl std::fmt::Display) -> Self {
         EvalError::Db {
             file: file.display().to_string(),

@@ -6,6 +6,7 @@
 mod error;
 pub mod handover;
 pub mod metrics;
+pub mod run;
 
 pub use error::EvalError;
 pub use handover::{EXAMPLE_COMPLETION_PCT, cut, example_pool, hand_over};
