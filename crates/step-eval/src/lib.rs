@@ -6,6 +6,7 @@
 mod error;
 pub mod handover;
 pub mod metrics;
+pub mod report;
 pub mod run;
 
 pub use error::EvalError;

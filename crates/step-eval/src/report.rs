@@ -1,0 +1,599 @@
+//! `step report RUN`: the paper's tables from a run's results database.
+//!
+//! Tables (paper §V): the main table (method × completion %, every metric), the rollouts
+//! ablation, the model comparison, the splits by task correctness and by current-state
+//! error, and the runtime. The ablations are at 50 % completion (or the nearest completion
+//! of the run, named in the caption). Every table names its model and the label its
+//! results carry (`simulated model` for `sim`), so simulated figures are never mistaken
+//! for an LLM's.
+//!
+//! Missing values are never zeros: a unit whose planner run failed outright is counted in
+//! *errors* and has no metrics; a unit with a failed stage is counted in *stage fail.*;
+//! task correctness and current-state error are averaged over the units that have them
+//! (the baseline has no state). Empty plans score 0 % executability and are counted.
+
+use std::collections::BTreeSet;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use rusqlite::Connection;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::error::EvalError;
+use crate::metrics::UnitMetrics;
+use crate::run::RESULTS_DB;
+
+/// Name of the Markdown report in a run directory.
+pub const REPORT_MD: &str = "report.md";
+/// Name of the JSON report in a run directory.
+pub const REPORT_JSON: &str = "report.json";
+
+/// One table: a title, a caption naming the model, columns and rows (numbers, strings or
+/// null for a missing value).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Table {
+    /// Short name (`main`, `rollouts`, …).
+    pub name: String,
+    /// The title.
+    pub title: String,
+    /// The caption (names the model).
+    pub caption: String,
+    /// Column headers.
+    pub columns: Vec<String>,
+    /// Rows.
+    pub rows: Vec<Vec<Value>>,
+}
+
+/// The whole report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    /// The run directory's name.
+    pub run: String,
+    /// Units in the database.
+    pub units: usize,
+    /// The tables, in report order.
+    pub tables: Vec<Table>,
+}
+
+/// Where the report went.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReportFiles {
+    /// `report.md`.
+    pub markdown: PathBuf,
+    /// `report.json`.
+    pub json: PathBuf,
+    /// The report itself.
+    pub report: Report,
+    /// The Markdown text.
+    pub text: String,
+}
+
+#[derive(Debug, Clone)]
+struct Row {
+    model: String,
+    label: String,
+    method: String,
+    completion: u32,
+    rollouts: u32,
+    ok: bool,
+    metrics: Option<UnitMetrics>,
+    stage_failures: usize,
+    seconds: f64,
+    calls: u64,
+    tokens_in: u64,
+    tokens_out: u64,
+    cost: f64,
+}
+
+fn load_rows(conn: &Connection, db: &Path) -> Result<Vec<Row>, EvalError> {
+    let err = |e: &dyn std::fmt::Display| EvalError::db(db, e);
+    let mut stmt = conn
+        .prepare(
+            "SELECT model, label, method, completion, rollouts, status, metrics, stage_failures,
+             seconds, calls, tokens_in, tokens_out, cost_usd FROM units ORDER BY idx",
+        )
+        .map_err(|e| err(&e))?;
+    let rows = stmt
+        .query_map([], |r| {
+            let metrics: Option<String> = r.get(6)?;
+            let u = |i: usize| r.get::<_, i64>(i).map(|v| u64::try_from(v).unwrap_or(0));
+            Ok(Row {
+                model: r.get(0)?,
+                label: r.get(1)?,
+                method: r.get(2)?,
+                completion: u32::try_from(u(3)?).unwrap_or(0),
+                rollouts: u32::try_from(u(4)?).unwrap_or(0),
+                ok: r.get::<_, String>(5)? == "ok",
+                metrics: metrics.and_then(|m| serde_json::from_str(&m).ok()),
+                stage_failures: usize::try_from(u(7)?).unwrap_or(0),
+                seconds: r.get(8)?,
+                calls: u(9)?,
+                tokens_in: u(10)?,
+                tokens_out: u(11)?,
+                cost: r.get(12)?,
+            })
+        })
+        .map_err(|e| err(&e))?;
+    rows.collect::<rusqlite::Result<Vec<_>>>()
+        .map_err(|e| err(&e))
+}
+
+/// Aggregates of a group of units.
+#[derive(Debug, Default)]
+struct Agg {
+    n: usize,
+    errors: usize,
+    stage_failures: usize,
+    empty: usize,
+    exec: Vec<f64>,
+    fe: Vec<f64>,
+    fe_exact: Vec<f64>,
+    lcs: Vec<f64>,
+    len: Vec<f64>,
+    task: Vec<f64>,
+    cse: Vec<f64>,
+    seconds: Vec<f64>,
+    calls: Vec<f64>,
+    tin: Vec<f64>,
+    tout: Vec<f64>,
+    cost: f64,
+}
+
+fn agg<'a>(rows: impl Iterator<Item = &'a Row>) -> Agg {
+    let mut a = Agg::default();
+    for r in rows {
+        a.n += 1;
+        if !r.ok {
+            a.errors += 1;
+        }
+        if r.stage_failures > 0 {
+            a.stage_failures += 1;
+        }
+        a.seconds.push(r.seconds);
+        a.calls.push(r.calls as f64);
+        a.tin.push(r.tokens_in as f64);
+        a.tout.push(r.tokens_out as f64);
+        a.cost += r.cost;
+        if let Some(m) = &r.metrics {
+            if m.empty_plan {
+                a.empty += 1;
+            }
+            a.exec.push(m.executability);
+            a.fe.push(m.final_error);
+            a.fe_exact.push(m.final_error_exact);
+            a.lcs.push(m.lcs);
+            a.len.push(m.predicted as f64);
+            if let Some(t) = m.task_correct {
+                a.task.push(if t { 100.0 } else { 0.0 });
+            }
+            if let Some(c) = m.current_state_error {
+                a.cse.push(f64::from(c));
+            }
+        }
+    }
+    a
+}
+
+fn mean(v: &[f64]) -> Option<f64> {
+    if v.is_empty() {
+        None
+    } else {
+        Some(v.iter().sum::<f64>() / v.len() as f64)
+    }
+}
+
+fn sd(v: &[f64]) -> Option<f64> {
+    let m = mean(v)?;
+    if v.len() < 2 {
+        return Some(0.0);
+    }
+    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64;
+    Some(var.sqrt())
+}
+
+fn num(x: Option<f64>) -> Value {
+    x.map_or(Value::Null, |x| {
+        serde_json::Number::from_f64((x * 100.0).round() / 100.0).map_or(Value::Null, Value::Number)
+    })
+}
+
+fn int(x: usize) -> Value {
+    Value::from(x)
+}
+
+/// The STEP rollouts used in the main table: the largest of the run.
+fn main_rollouts(rows: &[&Row]) -> u32 {
+    rows.iter()
+        .filter(|r| r.method == "step")
+        .map(|r| r.rollouts)
+        .max()
+        .unwrap_or(0)
+}
+
+fn in_main(r: &Row, step_r: u32) -> bool {
+    r.method != "step" || r.rollouts == step_r
+}
+
+fn method_order(m: &str) -> u8 {
+    match m {
+        "baseline" => 0,
+        "step" => 1,
+        "oracle" => 2,
+        _ => 3,
+    }
+}
+
+fn model_caption(model: &str, label: &str) -> String {
+    if label == "simulated model" {
+        format!("model `{model}` — simulated model: not an LLM result")
+    } else {
+        format!("model `{model}` ({label})")
+    }
+}
+
+/// The completion the ablations use: 50 % or the nearest one of the run.
+fn ablation_completion(rows: &[Row]) -> Option<u32> {
+    let all: BTreeSet<u32> = rows.iter().map(|r| r.completion).collect();
+    all.iter().copied().min_by_key(|c| c.abs_diff(50))
+}
+
+fn build(rows: &[Row], run: &str) -> Report {
+    let mut tables = Vec::new();
+    let models: Vec<(String, String)> = {
+        let mut seen = Vec::<(String, String)>::new();
+        for r in rows {
+            if !seen.iter().any(|(m, _)| *m == r.model) {
+                seen.push((r.model.clone(), r.label.clone()));
+            }
+        }
+        seen
+    };
+    let at = ablation_completion(rows).unwrap_or(50);
+    let mut methods: Vec<String> = rows.iter().map(|r| r.method.clone()).collect();
+    methods.sort_by_key(|m| (method_order(m), m.clone()));
+    methods.dedup();
+    let completions: BTreeSet<u32> = rows.iter().map(|r| r.completion).collect();
+
+    for (model, label) in &models {
+        let mine: Vec<&Row> = rows.iter().filter(|r| r.model == *model).collect();
+        let step_r = main_rollouts(&mine);
+        let caption = model_caption(model, label);
+        let mut main = Table {
+            name: format!("main/{model}"),
+            title: "Comparison with the baseline".into(),
+            caption: format!(
+                "{caption}{}; final error relabeling-invariant, exact-label error in its own column",
+                if step_r > 0 {
+                    format!("; STEP with {step_r} rollout(s)")
+                } else {
+                    String::new()
+                }
+            ),
+            columns: [
+                "Method",
+                "Compl. %",
+                "n",
+                "Exec. % ↑",
+                "Final err. ↓",
+                "Final err. exact ↓",
+                "LCS % ↑",
+                "Task corr. % ↑",
+                "Curr. st. err. ↓",
+                "Plan len.",
+                "Empty plans",
+                "Stage fail.",
+                "Errors",
+            ]
+            .map(String::from)
+            .to_vec(),
+            rows: Vec::new(),
+        };
+        for m in &methods {
+            for &c in &completions {
+                let a = agg(mine
+                    .iter()
+                    .copied()
+                    .filter(|r| r.method == *m && r.completion == c && in_main(r, step_r)));
+                if a.n == 0 {
+                    continue;
+                }
+                main.rows.push(vec![
+                    Value::from(m.as_str()),
+                    Value::from(c),
+                    int(a.n),
+                    num(mean(&a.exec)),
+                    num(mean(&a.fe)),
+                    num(mean(&a.fe_exact)),
+                    num(mean(&a.lcs)),
+                    num(mean(&a.task)),
+                    num(mean(&a.cse)),
+                    num(mean(&a.len)),
+                    int(a.empty),
+                    int(a.stage_failures),
+                    int(a.errors),
+                ]);
+            }
+        }
+        tables.push(main);
+
+        let step_at: Vec<&Row> = mine
+            .iter()
+            .copied()
+            .filter(|r| r.method == "step" && r.completion == at)
+            .collect();
+        let rs: BTreeSet<u32> = step_at.iter().map(|r| r.rollouts).collect();
+        if !rs.is_empty() {
+            let mut t = Table {
+                name: format!("rollouts/{model}"),
+                title: format!("Ablation of rollouts for {at} % task completion"),
+                caption: caption.clone(),
+                columns: [
+                    "Rollouts",
+                    "n",
+                    "Exec. % ↑",
+                    "Final err. ↓",
+                    "LCS % ↑",
+                    "Plan len.",
+                    "Stage fail.",
+                    "Errors",
+                ]
+                .map(String::from)
+                .to_vec(),
+                rows: Vec::new(),
+            };
+            for r in rs {
+                let a = agg(step_at.iter().copied().filter(|x| x.rollouts == r));
+                t.rows.push(vec![
+                    Value::from(r),
+                    int(a.n),
+                    num(mean(&a.exec)),
+                    num(mean(&a.fe)),
+                    num(mean(&a.lcs)),
+                    num(mean(&a.len)),
+                    int(a.stage_failures),
+                    int(a.errors),
+                ]);
+            }
+            tables.push(t);
+        }
+
+        let splits: &[(&str, &str, u8)] = if model == crate::run::ORACLE_MODEL {
+            // The oracle's task and state are the ground truth: nothing to split.
+            &[]
+        } else {
+            &[
+                ("task_split", "Ablation of task correctness", 0u8),
+                ("state_split", "Ablation of current state error", 1u8),
+            ]
+        };
+        for &(name, title, key) in splits {
+            let mut t = Table {
+                name: format!("{name}/{model}"),
+                title: format!("{title} for {at} % task completion"),
+                caption: format!(
+                    "{caption}; units without the estimate (failed stage, or no state for the baseline) are left out"
+                ),
+                columns: [
+                    "Method",
+                    if key == 0 {
+                        "Task corr."
+                    } else {
+                        "Curr. st. err."
+                    },
+                    "n",
+                    "Exec. % ↑",
+                    "Final err. ↓",
+                    "LCS % ↑",
+                ]
+                .map(String::from)
+                .to_vec(),
+                rows: Vec::new(),
+            };
+            for m in &methods {
+                for side in [true, false] {
+                    let group = mine.iter().copied().filter(|r| {
+                        r.method == *m
+                            && r.completion == at
+                            && in_main(r, step_r)
+                            && r.metrics.as_ref().is_some_and(|x| {
+                                if key == 0 {
+                                    x.task_correct == Some(side)
+                                } else {
+                                    x.current_state_error.map(|e| e == 0) == Some(side)
+                                }
+                            })
+                    });
+                    let a = agg(group);
+                    if a.n == 0 {
+                        continue;
+                    }
+                    let split = match (key, side) {
+                        (0, true) => "1",
+                        (0, false) => "0",
+                        (_, true) => "0",
+                        (_, false) => ">0",
+                    };
+                    t.rows.push(vec![
+                        Value::from(m.as_str()),
+                        Value::from(split),
+                        int(a.n),
+                        num(mean(&a.exec)),
+                        num(mean(&a.fe)),
+                        num(mean(&a.lcs)),
+                    ]);
+                }
+            }
+            if !t.rows.is_empty() {
+                tables.push(t);
+            }
+        }
+    }
+
+    // Model comparison at the ablation completion.
+    let mut cmp = Table {
+        name: "models".into(),
+        title: format!("Ablating the model: baseline vs STEP for {at} % task completion"),
+        caption: format!(
+            "models: {}",
+            models
+                .iter()
+                .map(|(m, l)| model_caption(m, l))
+                .collect::<Vec<_>>()
+                .join("; ")
+        ),
+        columns: [
+            "Model",
+            "Label",
+            "Exec. % Base",
+            "Exec. % STEP",
+            "Final err. Base",
+            "Final err. STEP",
+            "Task corr. % STEP",
+        ]
+        .map(String::from)
+        .to_vec(),
+        rows: Vec::new(),
+    };
+    for (model, label) in &models {
+        let mine: Vec<&Row> = rows.iter().filter(|r| r.model == *model).collect();
+        let step_r = main_rollouts(&mine);
+        let of = |m: &str| {
+            agg(mine
+                .iter()
+                .copied()
+                .filter(|r| r.completion == at && in_main(r, step_r) && (r.method == m)))
+        };
+        let base = of("baseline");
+        let step = if model == crate::run::ORACLE_MODEL {
+            of("oracle")
+        } else {
+            of("step")
+        };
+        cmp.rows.push(vec![
+            Value::from(model.as_str()),
+            Value::from(label.as_str()),
+            num(mean(&base.exec)),
+            num(mean(&step.exec)),
+            num(mean(&base.fe)),
+            num(mean(&step.fe)),
+            num(mean(&step.task)),
+        ]);
+    }
+    tables.push(cmp);
+
+    // Runtime.
+    let mut rt = Table {
+        name: "runtime".into(),
+        title: "Runtime per instance".into(),
+        caption: "wall-clock seconds per unit (one instance at one completion); calls and tokens per unit (cache hits count no tokens); cost in USD from the price table, summed".into(),
+        columns: ["Model", "Method", "n", "Mean s", "SD s", "Calls", "Tokens in", "Tokens out", "Cost USD"]
+            .map(String::from)
+            .to_vec(),
+        rows: Vec::new(),
+    };
+    for (model, _) in &models {
+        for m in &methods {
+            let a = agg(rows.iter().filter(|r| r.model == *model && r.method == *m));
+            if a.n == 0 {
+                continue;
+            }
+            rt.rows.push(vec![
+                Value::from(model.as_str()),
+                Value::from(m.as_str()),
+                int(a.n),
+                num(mean(&a.seconds)),
+                num(sd(&a.seconds)),
+                num(mean(&a.calls)),
+                num(mean(&a.tin)),
+                num(mean(&a.tout)),
+                num(Some(a.cost)),
+            ]);
+        }
+    }
+    tables.push(rt);
+    Report {
+        run: run.into(),
+        units: rows.len(),
+        tables,
+    }
+}
+
+fn cell(v: &Value) -> String {
+    match v {
+        Value::Null => "—".into(),
+        Value::String(s) => s.clone(),
+        Value::Number(n) => match n.as_f64() {
+            Some(x) if n.is_f64() => format!("{x:.2}"),
+            _ => n.to_string(),
+        },
+        other => other.to_string(),
+    }
+}
+
+/// The Markdown form of a report.
+pub fn to_markdown(r: &Report) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# STEP evaluation report\n");
+    let _ = writeln!(
+        s,
+        "Run `{}`, {} units. Missing values (—) are units without the estimate, never zeros; \
+         *Stage fail.* counts units with a failed stage, *Errors* units whose planner run failed.\n",
+        r.run, r.units
+    );
+    for t in &r.tables {
+        let _ = writeln!(s, "## {}\n", t.title);
+        let _ = writeln!(s, "*{}*\n", t.caption);
+        let _ = writeln!(s, "| {} |", t.columns.join(" | "));
+        let _ = writeln!(
+            s,
+            "|{}|",
+            t.columns
+                .iter()
+                .map(|_| "---")
+                .collect::<Vec<_>>()
+                .join("|")
+        );
+        for row in &t.rows {
+            let cells: Vec<String> = row.iter().map(cell).collect();
+            let _ = writeln!(s, "| {} |", cells.join(" | "));
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// Builds the report of `run_dir` from its results database.
+pub fn build_report(run_dir: &Path) -> Result<Report, EvalError> {
+    let db = run_dir.join(RESULTS_DB);
+    if !db.is_file() {
+        return Err(EvalError::io(
+            &db,
+            "no results database (run `step eval` first)",
+        ));
+    }
+    let conn = Connection::open(&db).map_err(|e| EvalError::db(&db, e))?;
+    let rows = load_rows(&conn, &db)?;
+    let name = run_dir.file_name().map_or_else(
+        || run_dir.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    Ok(build(&rows, &name))
+}
+
+/// Writes `report.md` and `report.json` into `run_dir`.
+pub fn write_report(run_dir: &Path) -> Result<ReportFiles, EvalError> {
+    let report = build_report(run_dir)?;
+    let text = to_markdown(&report);
+    let markdown = run_dir.join(REPORT_MD);
+    std::fs::write(&markdown, &text).map_err(|e| EvalError::io(&markdown, e))?;
+    let json = run_dir.join(REPORT_JSON);
+    let body = serde_json::to_string_pretty(&report).map_err(|e| EvalError::io(&json, e))?;
+    std::fs::write(&json, body + "\n").map_err(|e| EvalError::io(&json, e))?;
+    Ok(ReportFiles {
+        markdown,
+        json,
+        report,
+        text,
+    })
+}
