@@ -3,6 +3,7 @@
 //! * [`handover`] — cut a recorded instance at `x` % completion into a hand-over with its
 //!   ground truth, and the dataset's example pool as in-context examples.
 
+pub mod demo;
 mod error;
 pub mod handover;
 pub mod metrics;

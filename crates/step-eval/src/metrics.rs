@@ -11,8 +11,10 @@
 //!
 //! **Metrics.**
 //! * Executability %: executed / predicted steps. An *empty plan* scores 100 % if nothing
-//!   remained to be done and 0 % otherwise (the hand-over always leaves at least one
-//!   step, so in practice 0 %); empty plans are also counted separately in reports.
+//!   remained to be achieved — the true `S_k` already is the recorded `S_n` up to a
+//!   relabeling (the recorded remaining steps then only move the arms away, which the
+//!   oracle and STEP rightly leave out) — and 0 % otherwise; empty plans are also
+//!   counted separately in reports.
 //! * Final-state error: distance of the final achievable state from the recorded `S_n`,
 //!   relabeling-invariant (`min` over the 120 relabelings, [`step_world::Goal`]) — the
 //!   primary figure — and with exact labels ([`step_world::distance`]).
@@ -93,10 +95,12 @@ pub fn execute(
     }
 }
 
-/// Executability % of `executed` out of `predicted` steps, with the empty-plan rule.
-pub fn executability(executed: usize, predicted: usize, remaining: usize) -> f64 {
+/// Executability % of `executed` out of `predicted` steps, with the empty-plan rule:
+/// an empty plan is 100 % when `nothing_to_achieve` (the current state already is the
+/// final one up to relabeling), else 0 %.
+pub fn executability(executed: usize, predicted: usize, nothing_to_achieve: bool) -> f64 {
     if predicted == 0 {
-        if remaining == 0 { 100.0 } else { 0.0 }
+        if nothing_to_achieve { 100.0 } else { 0.0 }
     } else {
         100.0 * executed as f64 / predicted as f64
     }
@@ -194,6 +198,7 @@ pub fn score(
 ) -> UnitMetrics {
     let draws = draws.max(1);
     let goal = Goal::new(truth.final_state);
+    let nothing_to_achieve = goal.distance(truth.current) == 0;
     let (mut executed, mut from_plan, mut exec_pct, mut fe, mut fe_exact) =
         (0.0, 0.0, 0.0, 0.0, 0.0);
     for d in 0..draws {
@@ -201,7 +206,7 @@ pub fn score(
         let ex = execute(truth.current, pred.steps, pred.params, &mut rng);
         executed += ex.executed as f64;
         from_plan += ex.params_from_plan as f64;
-        exec_pct += executability(ex.executed, pred.steps.len(), truth.remaining.len());
+        exec_pct += executability(ex.executed, pred.steps.len(), nothing_to_achieve);
         fe += f64::from(goal.distance(&ex.final_state));
         fe_exact += f64::from(distance(&ex.final_state, truth.final_state));
     }
@@ -266,8 +271,9 @@ mod tests {
 
     #[test]
     fn empty_plan_scores_zero_unless_nothing_remained() {
-        assert!(executability(0, 0, 3).abs() < 1e-9);
-        assert!((executability(0, 0, 0) - 100.0).abs() < 1e-9);
+        assert!(executability(0, 0, false).abs() < 1e-9);
+        assert!((executability(0, 0, true) - 100.0).abs() < 1e-9);
+        assert!((executability(2, 4, true) - 50.0).abs() < 1e-9);
         let (states, steps, _) = recording();
         let tp = vec!["Arch".to_string()];
         let t = truth(&states, &steps, &tp);
@@ -285,6 +291,18 @@ mod tests {
         assert!((m.final_error - d).abs() < 1e-9);
         assert_eq!(m.task_correct, Some(true));
         assert_eq!(m.current_state_error, Some(0));
+        // At the goal with only a Withdraw left, the empty plan is the right answer.
+        let at_goal = Truth {
+            current: states.last().unwrap(),
+            final_state: states.last().unwrap(),
+            remaining: &[StepAction::IDLE],
+            possible_tasks: &tp,
+        };
+        let m = score(&at_goal, &p, 0, "u", 1);
+        assert!(m.empty_plan);
+        assert!((m.executability - 100.0).abs() < 1e-9);
+        assert!(m.final_error.abs() < 1e-9);
+        assert!(m.lcs.abs() < 1e-9);
     }
 
     #[test]

@@ -1,0 +1,81 @@
+//! `step demo`: the whole evaluation offline in a few minutes.
+//!
+//! Generates a small synthetic dataset covering every task, evaluates the baseline and
+//! STEP (1, 2 and 3 rollouts) with the simulated model and the oracle at 30/50/70/90 %
+//! completion, and writes the report. Everything is seeded: the same size gives the same
+//! `results.jsonl`. The figures come from the *simulated model* and say so.
+
+use std::path::{Path, PathBuf};
+
+use step_sim::dataset::{DatasetSummary, GenerateConfig, generate};
+
+use crate::error::EvalError;
+use crate::report::{ReportFiles, write_report};
+use crate::run::{EvalConfig, ORACLE_MODEL, RunSummary, SIM_MODEL, run_eval};
+
+/// Default number of instances of the demo dataset.
+pub const DEMO_INSTANCES: usize = 48;
+
+/// What the demo made.
+#[derive(Debug, Clone)]
+pub struct DemoSummary {
+    /// The generated dataset.
+    pub dataset: DatasetSummary,
+    /// The evaluation run.
+    pub run: RunSummary,
+    /// The report.
+    pub report: ReportFiles,
+}
+
+/// The demo's dataset settings for `instances` instances (one example operator in six).
+pub fn demo_dataset_config(instances: usize) -> GenerateConfig {
+    GenerateConfig {
+        seed: 0,
+        instances,
+        operators: 6,
+        example_operators: 1,
+        images: true,
+        width: 320,
+        height: 240,
+    }
+}
+
+/// The demo's evaluation settings.
+pub fn demo_eval_config(dataset: PathBuf, run: PathBuf, concurrency: usize) -> EvalConfig {
+    EvalConfig {
+        models: vec![SIM_MODEL.into(), ORACLE_MODEL.into()],
+        rollouts: vec![1, 2, 3],
+        concurrency,
+        ..EvalConfig::new(dataset, run)
+    }
+}
+
+/// Runs the demo into `out_dir` (`dataset/`, `run/` with the report), with `instances`
+/// dataset instances. A previous demo's run directory is reused (finished units are
+/// skipped) when the size is the same; the dataset is regenerated identically.
+pub async fn run_demo(
+    out_dir: &Path,
+    instances: usize,
+    progress: bool,
+) -> Result<DemoSummary, EvalError> {
+    if instances == 0 {
+        return Err(EvalError::Config {
+            field: "instances".into(),
+            message: "at least one instance".into(),
+        });
+    }
+    let ds_dir = out_dir.join("dataset");
+    let run_dir = out_dir.join("run");
+    let dataset = generate(&demo_dataset_config(instances), &ds_dir, progress)?;
+    let config = EvalConfig {
+        progress,
+        ..demo_eval_config(ds_dir, run_dir.clone(), 4)
+    };
+    let run = run_eval(&config).await?;
+    let report = write_report(&run_dir)?;
+    Ok(DemoSummary {
+        dataset,
+        run,
+        report,
+    })
+}

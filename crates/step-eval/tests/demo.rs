@@ -1,0 +1,26 @@
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+//! The demo at a reduced size: every table is there and says "simulated model".
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_small_demo_writes_the_report() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = step_eval::demo::run_demo(tmp.path(), 12, false)
+        .await
+        .unwrap();
+    assert!(!s.run.incomplete);
+    assert_eq!(s.run.units_failed, 0, "{:?}", s.run);
+    let md = &s.report.text;
+    for title in [
+        "Comparison with the baseline",
+        "Ablation of rollouts",
+        "Ablating the model",
+        "Ablation of task correctness",
+        "Ablation of current state error",
+        "Runtime per instance",
+    ] {
+        assert!(md.contains(title), "missing {title}:\n{md}");
+    }
+    assert!(md.contains("simulated model"));
+    assert!(md.contains("oracle"));
+    println!("{md}");
+}
