@@ -26,6 +26,9 @@
 //! the configuration file, live in an [`ApiKey`] that never prints, and are scrubbed from
 //! any text an error keeps.
 //!
+//! [`LatencyModel`] wraps any model and sleeps as long as a remote endpoint would take
+//! (time to first token plus time per output token), so offline runs measure schedules.
+//!
 //! [`fake_server`] is a scripted OpenAI-compatible HTTP server for tests and benchmarks
 //! of this and higher layers; [`ping()`] probes a real endpoint.
 
@@ -33,6 +36,7 @@ mod cache;
 mod config;
 mod error;
 pub mod fake_server;
+mod latency;
 mod limits;
 mod model;
 mod openai;
@@ -49,6 +53,7 @@ pub use config::{
     ResolvedProfile, StepConfig, TokenParam, process_env,
 };
 pub use error::LlmError;
+pub use latency::{LatencyModel, LatencyProfile, critical_path_calls};
 pub use limits::WindowLimiter;
 pub use model::{ChatModel, ScriptedModel, canonical_json, request_hash};
 pub use openai::OpenAiClient;

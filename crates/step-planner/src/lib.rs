@@ -10,6 +10,8 @@
 //!   ∥ state generation (regions → five concurrent block questions → JSON), then rollouts
 //!   of action prediction and two-step state propagation, truncated at the first minimum
 //!   of `d_T` ([`rollout`]). [`Pipeline::run_baseline`] is the AntGPT-style baseline.
+//!   [`Schedule`] picks the paper's one-call-at-a-time order or the concurrent one
+//!   (default); the results are identical, only the time differs.
 //! * **`sim`** ([`SimModel`]) **\[ext\]**: a simulated model behind the same trait that
 //!   answers from the ground truth and the world rules with a seeded error profile, so
 //!   offline runs go through the real prompts, parsers, sampling and scheduling.
@@ -37,7 +39,7 @@ pub mod sim;
 pub use error::{ParseError, PlannerError};
 pub use input::{Example, ExamplePool, GroundTruth, HandOver};
 pub use oracle::{ORACLE_LABEL, run_oracle};
-pub use pipeline::{DEFAULT_MAX_TOKENS, Pipeline, PipelineConfig, stage};
+pub use pipeline::{DEFAULT_MAX_TOKENS, Pipeline, PipelineConfig, Schedule, stage};
 pub use planner::{Method, Planner};
 pub use prompts::Prompts;
 pub use result::{PlanResult, RolloutTrace, StageFailure};

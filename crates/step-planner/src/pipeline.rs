@@ -10,8 +10,12 @@
 //!                                                                  → d_T, keep to the first minimum
 //! ```
 //!
-//! Task and state estimation run concurrently, and so do the five block questions; the
-//! rest is a chain. Every query draws `n` samples and the runner's [`step_llm::Selection`]
+//! Under the default [`Schedule::Concurrent`], task and state estimation run
+//! concurrently, and so do the five block questions; the rest is a chain.
+//! [`Schedule::Pipelined`] also starts the first rollout's action prediction, which needs
+//! the task but no state, as soon as the task is known, alongside state estimation.
+//! [`Schedule::Sequential`] is the paper's one-call-at-a-time order. All give the same
+//! [`PlanResult`]; only the time differs. Every query draws `n` samples and the runner's [`step_llm::Selection`]
 //! keeps one; an answer that fails validation is asked again (`reask` times) with the
 //! error appended to the conversation, then recorded as a [`StageFailure`] — never
 //! replaced by a default.
@@ -52,8 +56,53 @@ pub mod stage {
     pub const PROPAGATION_STATE: &str = "propagation_state";
 }
 
-/// Options of the `llm` pipeline. Every field changes outputs and is named in
-/// [`PlanResult::options`].
+/// The order in which STEP's independent queries are sent. It never changes a
+/// [`PlanResult`] (same requests, same answers), only how long a hand-over takes, so it is
+/// not among [`PlanResult::options`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Schedule {
+    /// The paper's order, one call at a time: task estimation; then state estimation
+    /// (regions, the five block questions one after another, the JSON state); then the
+    /// rollouts of action prediction and propagation.
+    Sequential,
+    /// Independent queries in flight together: task estimation ∥ state estimation, and
+    /// the five block questions together. The same requests as [`Self::Sequential`].
+    #[default]
+    Concurrent,
+    /// [`Self::Concurrent`], and the first action prediction starts as soon as the task
+    /// is known (it needs no state), alongside state estimation. If state estimation
+    /// then fails, or the estimated state is already the goal, that prediction is
+    /// discarded unused: one call more than the other schedules, the same result.
+    Pipelined,
+}
+
+impl std::fmt::Display for Schedule {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Schedule::Sequential => "sequential",
+            Schedule::Concurrent => "concurrent",
+            Schedule::Pipelined => "pipelined",
+        })
+    }
+}
+
+impl std::str::FromStr for Schedule {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "sequential" => Ok(Schedule::Sequential),
+            "concurrent" => Ok(Schedule::Concurrent),
+            "pipelined" => Ok(Schedule::Pipelined),
+            other => Err(format!(
+                "unknown schedule `{other}` (expected sequential, concurrent or pipelined)"
+            )),
+        }
+    }
+}
+
+/// Options of the `llm` pipeline. Every field except [`Self::schedule`] changes outputs
+/// and is named in [`PlanResult::options`].
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct PipelineConfig {
     /// Samples per query (paper: 5).
@@ -78,6 +127,8 @@ pub struct PipelineConfig {
     /// One token limit for every query instead of the per-stage defaults
     /// ([`DEFAULT_MAX_TOKENS`]); reasoning models count their reasoning against it.
     pub max_tokens: Option<u32>,
+    /// The order of the queries (time only; outputs are identical).
+    pub schedule: Schedule,
 }
 
 /// The per-stage token limits used when [`PipelineConfig::max_tokens`] is None.
@@ -111,6 +162,7 @@ impl Default for PipelineConfig {
             propagation_examples: 2,
             early_stop: true,
             max_tokens: None,
+            schedule: Schedule::Concurrent,
         }
     }
 }
@@ -229,7 +281,34 @@ impl Pipeline {
     pub async fn run_step(&self, h: &HandOver) -> Result<PlanResult, PlannerError> {
         check_png(&h.image_png)?;
         let mut out = self.empty_result("step");
-        let (task, state) = tokio::join!(self.estimate_task(h), self.estimate_state(h));
+        let (task, state, first) = match self.config.schedule {
+            Schedule::Sequential => {
+                let task = self.estimate_task(h).await;
+                let state = self.estimate_state(h).await;
+                (task, state, None)
+            }
+            Schedule::Concurrent => {
+                let (task, state) = tokio::join!(self.estimate_task(h), self.estimate_state(h));
+                (task, state, None)
+            }
+            Schedule::Pipelined => {
+                // The first action prediction depends on the task and the hand-over
+                // only, so it runs while the state is still being estimated.
+                let task_then_actions = async {
+                    let task = self.estimate_task(h).await;
+                    let first = match &task {
+                        Ok((Some(t), _)) if self.config.max_rollouts > 0 => {
+                            Some(self.predict_actions(h, t, &h.actions).await)
+                        }
+                        _ => None,
+                    };
+                    (task, first)
+                };
+                let ((task, first), state) =
+                    tokio::join!(task_then_actions, self.estimate_state(h));
+                (task, state, first)
+            }
+        };
         let (task, mut f1) = task?;
         let (state, mut f2) = state?;
         out.failures.append(&mut f1);
@@ -239,7 +318,10 @@ impl Pipeline {
         let (Some(task), Some(state)) = (task, state) else {
             return Ok(out);
         };
-        self.rollouts(h, task, state, &mut out).await?;
+        // A template error in the early prediction surfaces where the sequential
+        // schedule would meet it: at the first rollout.
+        let first = first.transpose()?;
+        self.rollouts(h, task, state, first, &mut out).await?;
         Ok(out)
     }
 
@@ -267,6 +349,7 @@ impl Pipeline {
         h: &HandOver,
         task: &Task,
         estimated: State,
+        mut first: Option<Result<Vec<StepAction>, StageFailure>>,
         out: &mut PlanResult,
     ) -> Result<(), PlannerError> {
         let mut history = h.actions.clone();
@@ -277,7 +360,13 @@ impl Pipeline {
             if task.distance(&current) == 0 {
                 break;
             }
-            let predicted = match self.predict_actions(h, task, &history).await? {
+            // `first` is the prediction for the hand-over history, made early by the
+            // pipelined schedule; it is exactly the request this iteration would send.
+            let prediction = match first.take() {
+                Some(p) => p,
+                None => self.predict_actions(h, task, &history).await?,
+            };
+            let predicted = match prediction {
                 Ok(p) => p,
                 Err(fail) => {
                     out.failures.push(fail);
@@ -444,7 +533,16 @@ impl Pipeline {
                 parse: &parse_text,
             }));
         }
-        let answers = join_all(questions).await;
+        let answers = match self.config.schedule {
+            Schedule::Concurrent | Schedule::Pipelined => join_all(questions).await,
+            Schedule::Sequential => {
+                let mut answers = Vec::with_capacity(questions.len());
+                for q in questions {
+                    answers.push(q.await);
+                }
+                answers
+            }
+        };
         let mut failures = Vec::new();
         let mut descriptions = Vec::new();
         for a in answers {

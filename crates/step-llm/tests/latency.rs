@@ -1,0 +1,194 @@
+//! The latency model: delays scale with output tokens, records see them, outputs and
+//! request hashes do not change, cache hits are instant. All under paused tokio time, so
+//! the durations are virtual and exact.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use step_llm::{
+    CacheMode, CachedModel, ChatModel, ChatRequest, ChatResponse, Choice, LatencyModel,
+    LatencyProfile, Message, ModelRunner, Recorder, ResponseCache, ScriptedModel, Selection, Usage,
+    request_hash,
+};
+
+/// Replies with `tokens` completion tokens over `samples` choices.
+fn reply(samples: usize, tokens: u64) -> ChatResponse {
+    let mut r = ChatResponse::from_choices(
+        (0..samples)
+            .map(|i| Choice::with_logprobs(format!("answer {i}"), vec![-0.1 * i as f64]))
+            .collect(),
+    );
+    r.usage = Usage {
+        prompt_tokens: 40,
+        completion_tokens: tokens,
+    };
+    r
+}
+
+fn scripted() -> Arc<ScriptedModel> {
+    Arc::new(
+        ScriptedModel::new()
+            .when(|r| r.stage == "short", |_| Ok(reply(1, 10)))
+            .when(|r| r.stage == "long", |_| Ok(reply(1, 200)))
+            .when(|r| r.stage == "five", |_| Ok(reply(5, 200))),
+    )
+}
+
+fn profile() -> LatencyProfile {
+    LatencyProfile {
+        base: Duration::from_millis(500),
+        per_output_token: Duration::from_millis(10),
+        scale: 1.0,
+        samples_in_parallel: true,
+    }
+}
+
+fn req(stage: &str) -> ChatRequest {
+    ChatRequest::new(stage, vec![Message::user(format!("question for {stage}"))])
+}
+
+#[tokio::test(start_paused = true)]
+async fn delay_scales_with_tokens() {
+    let inner = scripted();
+    let model: Arc<dyn ChatModel> = Arc::new(LatencyModel::new(inner.clone(), profile()));
+    for (stage, expected_ms) in [
+        ("short", 500 + 10 * 10),
+        ("long", 500 + 200 * 10),
+        // 200 tokens over 5 samples decoded side by side: 40 per sample
+        ("five", 500 + 40 * 10),
+    ] {
+        let t0 = tokio::time::Instant::now();
+        model.chat(&req(stage)).await.unwrap();
+        assert_eq!(t0.elapsed(), Duration::from_millis(expected_ms), "{stage}");
+    }
+    assert_eq!(inner.call_count(), 3);
+}
+
+/// The runner times calls with the real clock, so this one sleeps for real (briefly):
+/// a record's latency includes the delay because the decorator sits inside the runner.
+#[tokio::test]
+async fn records_include_the_delay() {
+    let model: Arc<dyn ChatModel> =
+        Arc::new(LatencyModel::new(scripted(), profile().with_scale(0.02)));
+    let rec = Recorder::new();
+    let runner = ModelRunner::new(model, rec.clone(), Selection::MaxLogprob);
+    // 0.02 × (500 + 10 × tokens per sample) ms
+    for (stage, at_least_ms) in [("short", 12), ("long", 50), ("five", 18)] {
+        let c = runner.run(&req(stage)).await.unwrap();
+        assert!(
+            c.record.latency_ms >= at_least_ms,
+            "{stage}: {:?}",
+            c.record
+        );
+    }
+    assert_eq!(rec.len(), 3);
+}
+
+#[tokio::test(start_paused = true)]
+async fn scale_shrinks_the_delay() {
+    let model = LatencyModel::new(scripted(), profile().with_scale(0.01));
+    let t0 = tokio::time::Instant::now();
+    model.chat(&req("long")).await.unwrap();
+    assert_eq!(t0.elapsed(), Duration::from_millis(25));
+    let none = LatencyModel::new(scripted(), LatencyProfile::zero());
+    let t0 = tokio::time::Instant::now();
+    none.chat(&req("long")).await.unwrap();
+    assert_eq!(t0.elapsed(), Duration::ZERO);
+}
+
+#[tokio::test(start_paused = true)]
+async fn outputs_ids_and_hashes_are_the_inner_models() {
+    let inner = scripted();
+    let wrapped = LatencyModel::new(inner.clone(), profile());
+    for stage in ["short", "long", "five"] {
+        let r = req(stage);
+        let a = inner.chat(&r).await.unwrap();
+        let b = wrapped.chat(&r).await.unwrap();
+        assert_eq!(
+            serde_json::to_string(&a).unwrap(),
+            serde_json::to_string(&b).unwrap()
+        );
+        assert_eq!(
+            request_hash(inner.as_ref(), &r).unwrap(),
+            request_hash(&wrapped, &r).unwrap()
+        );
+        assert_eq!(
+            inner.request_body(&r).unwrap(),
+            wrapped.request_body(&r).unwrap()
+        );
+    }
+    assert_eq!(wrapped.id(), inner.id());
+    assert_eq!(wrapped.capabilities(), inner.capabilities());
+}
+
+#[tokio::test(start_paused = true)]
+async fn concurrent_calls_overlap_in_virtual_time() {
+    let model: Arc<dyn ChatModel> = Arc::new(LatencyModel::new(scripted(), profile()));
+    let rec = Recorder::new();
+    let runner = ModelRunner::new(model, rec.clone(), Selection::MaxLogprob);
+    let t0 = tokio::time::Instant::now();
+    let (short, long) = (req("short"), req("long"));
+    let (a, b) = tokio::join!(runner.run(&short), runner.run(&long));
+    a.unwrap();
+    b.unwrap();
+    // the longer of the two, not their sum
+    assert_eq!(t0.elapsed(), Duration::from_millis(2500));
+}
+
+#[tokio::test(start_paused = true)]
+async fn cache_hits_are_not_delayed() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = ResponseCache::open(&dir.path().join("cache.sqlite")).unwrap();
+    let cached: Arc<dyn ChatModel> =
+        Arc::new(CachedModel::new(scripted(), cache, CacheMode::Normal));
+    let model = LatencyModel::new(cached, profile());
+    let t0 = tokio::time::Instant::now();
+    let first = model.chat(&req("long")).await.unwrap();
+    assert!(!first.cache_hit);
+    assert_eq!(t0.elapsed(), Duration::from_millis(2500));
+    let t1 = tokio::time::Instant::now();
+    let second = model.chat(&req("long")).await.unwrap();
+    assert!(second.cache_hit);
+    assert_eq!(t1.elapsed(), Duration::ZERO);
+    assert_eq!(first.choices, second.choices);
+}
+
+fn record(start: u64, latency: u64) -> step_llm::CallRecord {
+    step_llm::CallRecord {
+        stage: "s".into(),
+        request_hash: String::new(),
+        model: "m".into(),
+        endpoint: "e".into(),
+        start_unix_ms: start,
+        latency_ms: latency,
+        attempts: 1,
+        retries: 0,
+        tokens_in: 0,
+        tokens_out: 0,
+        cache_hit: false,
+        n_requested: 1,
+        n_returned: 1,
+        chosen_index: Some(0),
+        selection: None,
+        error: None,
+    }
+}
+
+#[test]
+fn critical_path_calls_counts_the_longest_chain() {
+    use step_llm::critical_path_calls;
+    assert_eq!(critical_path_calls(&[]), 0);
+    // task ∥ (regions → 5 blocks together → format), then action → describe → state
+    let mut rs = vec![record(0, 300), record(0, 100)];
+    rs.extend((0..5).map(|_| record(100, 50)));
+    rs.push(record(150, 100));
+    rs.extend([record(300, 100), record(400, 100), record(500, 100)]);
+    assert_eq!(critical_path_calls(&rs), 6);
+    // one after another: all of them
+    let chain: Vec<_> = (0..7).map(|i| record(i * 10, 10)).collect();
+    assert_eq!(critical_path_calls(&chain), 7);
+    // all at once: one
+    let flat: Vec<_> = (0..7).map(|_| record(5, 10)).collect();
+    assert_eq!(critical_path_calls(&flat), 1);
+}
