@@ -7,6 +7,7 @@ pub mod demo;
 mod error;
 pub mod handover;
 pub mod metrics;
+pub mod plot;
 pub mod report;
 pub mod run;
 

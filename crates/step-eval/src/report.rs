@@ -22,12 +22,17 @@ use serde_json::Value;
 
 use crate::error::EvalError;
 use crate::metrics::UnitMetrics;
+use crate::plot::{Plot, Series, render};
 use crate::run::RESULTS_DB;
 
 /// Name of the Markdown report in a run directory.
 pub const REPORT_MD: &str = "report.md";
 /// Name of the JSON report in a run directory.
 pub const REPORT_JSON: &str = "report.json";
+/// Name of the HTML report in a run directory.
+pub const REPORT_HTML: &str = "report.html";
+/// The plots' directory in a run directory.
+pub const PLOTS_DIR: &str = "plots";
 
 /// One table: a title, a caption naming the model, columns and rows (numbers, strings or
 /// null for a missing value).
@@ -54,6 +59,8 @@ pub struct Report {
     pub units: usize,
     /// The tables, in report order.
     pub tables: Vec<Table>,
+    /// Plot files under `plots/`.
+    pub plots: Vec<String>,
 }
 
 /// Where the report went.
@@ -63,6 +70,8 @@ pub struct ReportFiles {
     pub markdown: PathBuf,
     /// `report.json`.
     pub json: PathBuf,
+    /// `report.html` (with the plots under `plots/`).
+    pub html: PathBuf,
     /// The report itself.
     pub report: Report,
     /// The Markdown text.
@@ -516,7 +525,152 @@ fn build(rows: &[Row], run: &str) -> Report {
         run: run.into(),
         units: rows.len(),
         tables,
+        plots: plots(rows).into_iter().map(|(f, _)| f).collect(),
     }
+}
+
+fn se(v: &[f64]) -> f64 {
+    match sd(v) {
+        Some(d) if !v.is_empty() => d / (v.len() as f64).sqrt(),
+        _ => 0.0,
+    }
+}
+
+/// The metric plots: for every model, each metric against completion, one line per
+/// method (STEP at the main table's rollouts), ±1 standard error. File names are
+/// `<model>_<metric>.png`.
+fn plots(rows: &[Row]) -> Vec<(String, Plot)> {
+    let mut out = Vec::new();
+    let mut models: Vec<(String, String)> = Vec::new();
+    for r in rows {
+        if !models.iter().any(|(m, _)| *m == r.model) {
+            models.push((r.model.clone(), r.label.clone()));
+        }
+    }
+    type Pick = fn(&Agg) -> &Vec<f64>;
+    type MetricDef = (&'static str, &'static str, Option<(f64, f64)>, Pick);
+    let metrics: [MetricDef; 5] = [
+        ("executability", "Exec. %", Some((0.0, 100.0)), |a| &a.exec),
+        ("final_error", "Final err. (invariant)", None, |a| &a.fe),
+        ("lcs", "LCS %", Some((0.0, 100.0)), |a| &a.lcs),
+        (
+            "task_correctness",
+            "Task corr. %",
+            Some((0.0, 100.0)),
+            |a| &a.task,
+        ),
+        ("current_state_error", "Curr. st. err.", None, |a| &a.cse),
+    ];
+    for (model, label) in &models {
+        let mine: Vec<&Row> = rows.iter().filter(|r| r.model == *model).collect();
+        let step_r = main_rollouts(&mine);
+        let mut methods: Vec<&str> = mine.iter().map(|r| r.method.as_str()).collect();
+        methods.sort_by_key(|m| (method_order(m), m.to_string()));
+        methods.dedup();
+        let completions: BTreeSet<u32> = mine.iter().map(|r| r.completion).collect();
+        for (key, y_label, y_range, pick) in metrics {
+            let mut series = Vec::new();
+            for m in &methods {
+                let mut points = Vec::new();
+                for &c in &completions {
+                    let a = agg(mine
+                        .iter()
+                        .copied()
+                        .filter(|r| r.method == *m && r.completion == c && in_main(r, step_r)));
+                    let v = pick(&a);
+                    if let Some(mu) = mean(v) {
+                        points.push((f64::from(c), mu, se(v)));
+                    }
+                }
+                if !points.is_empty() {
+                    series.push(Series {
+                        name: (*m).to_string(),
+                        points,
+                    });
+                }
+            }
+            if series.is_empty() {
+                continue;
+            }
+            let file: String = format!("{model}_{key}.png")
+                .chars()
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || c == '.' || c == '_' {
+                        c
+                    } else {
+                        '_'
+                    }
+                })
+                .collect();
+            out.push((
+                file,
+                Plot {
+                    title: format!("{y_label} — {}", model_caption(model, label)),
+                    y_label: y_label.to_string(),
+                    y_range,
+                    series,
+                },
+            ));
+        }
+    }
+    out
+}
+
+fn html_escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
+
+/// The HTML form of a report, with its plots (paths relative to the run directory).
+pub fn to_html(r: &Report) -> String {
+    let mut s = String::from(
+        "<!doctype html>\n<html><head><meta charset=\"utf-8\"><title>STEP evaluation report</title>\n<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse;margin-bottom:1.5em}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}caption{text-align:left;font-style:italic;padding:4px 0}</style></head><body>\n",
+    );
+    let _ = writeln!(
+        s,
+        "<h1>STEP evaluation report</h1>\n<p>Run <code>{}</code>, {} units. Missing values (—) are units without the estimate, never zeros.</p>",
+        html_escape(&r.run),
+        r.units
+    );
+    for t in &r.tables {
+        let _ = writeln!(
+            s,
+            "<h2>{}</h2>\n<table><caption>{}</caption>",
+            html_escape(&t.title),
+            html_escape(&t.caption)
+        );
+        let _ = writeln!(
+            s,
+            "<tr>{}</tr>",
+            t.columns
+                .iter()
+                .map(|c| format!("<th>{}</th>", html_escape(c)))
+                .collect::<String>()
+        );
+        for row in &t.rows {
+            let _ = writeln!(
+                s,
+                "<tr>{}</tr>",
+                row.iter()
+                    .map(|v| format!("<td>{}</td>", html_escape(&cell(v))))
+                    .collect::<String>()
+            );
+        }
+        s.push_str("</table>\n");
+    }
+    if !r.plots.is_empty() {
+        s.push_str("<h2>Plots</h2>\n<p>Mean ± 1 standard error over units.</p>\n");
+        for p in &r.plots {
+            let _ = writeln!(
+                s,
+                "<img src=\"{PLOTS_DIR}/{0}\" alt=\"{0}\" width=\"640\">",
+                html_escape(p)
+            );
+        }
+    }
+    s.push_str("</body></html>\n");
+    s
 }
 
 fn cell(v: &Value) -> String {
@@ -560,6 +714,12 @@ pub fn to_markdown(r: &Report) -> String {
         }
         s.push('\n');
     }
+    if !r.plots.is_empty() {
+        let _ = writeln!(s, "## Plots\n\nMean ± 1 standard error over units.\n");
+        for p in &r.plots {
+            let _ = writeln!(s, "![{p}]({PLOTS_DIR}/{p})");
+        }
+    }
     s
 }
 
@@ -583,7 +743,24 @@ pub fn build_report(run_dir: &Path) -> Result<Report, EvalError> {
 
 /// Writes `report.md` and `report.json` into `run_dir`.
 pub fn write_report(run_dir: &Path) -> Result<ReportFiles, EvalError> {
+    let db = run_dir.join(RESULTS_DB);
+    if !db.is_file() {
+        return Err(EvalError::io(
+            &db,
+            "no results database (run `step eval` first)",
+        ));
+    }
+    let conn = Connection::open(&db).map_err(|e| EvalError::db(&db, e))?;
+    let rows = load_rows(&conn, &db)?;
+    let dir = run_dir.join(PLOTS_DIR);
+    std::fs::create_dir_all(&dir).map_err(|e| EvalError::io(&dir, e))?;
+    for (file, plot) in plots(&rows) {
+        let path = dir.join(&file);
+        std::fs::write(&path, render(&plot)?).map_err(|e| EvalError::io(&path, e))?;
+    }
     let report = build_report(run_dir)?;
+    let html = run_dir.join(REPORT_HTML);
+    std::fs::write(&html, to_html(&report)).map_err(|e| EvalError::io(&html, e))?;
     let text = to_markdown(&report);
     let markdown = run_dir.join(REPORT_MD);
     std::fs::write(&markdown, &text).map_err(|e| EvalError::io(&markdown, e))?;
@@ -593,6 +770,7 @@ pub fn write_report(run_dir: &Path) -> Result<ReportFiles, EvalError> {
     Ok(ReportFiles {
         markdown,
         json,
+        html,
         report,
         text,
     })

@@ -169,5 +169,12 @@ fn report_md_snapshot() {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(files.json).unwrap()).unwrap();
     assert_eq!(json["units"], 20);
+    for p in json["plots"].as_array().unwrap() {
+        let png = std::fs::read(run.join("plots").join(p.as_str().unwrap())).unwrap();
+        assert_eq!(&png[..4], b"\x89PNG");
+    }
+    let html = std::fs::read_to_string(files.html).unwrap();
+    assert!(html.contains("<img src=\"plots/sim_executability.png\""));
+    assert!(html.contains("simulated model"));
     insta::assert_snapshot!(files.text);
 }
