@@ -49,6 +49,22 @@ pub enum EvalError {
         /// What happened.
         message: String,
     },
+    /// A plot could not be drawn.
+    #[error("plot {file}: {message}")]
+    Plot {
+        /// The plot file.
+        file: String,
+        /// What happened.
+        message: String,
+    },
+    /// A unit's task died (a bug: units never panic by design).
+    #[error("unit {unit}: {message}")]
+    Runtime {
+        /// The unit id, if known.
+        unit: String,
+        /// What happened.
+        message: String,
+    },
     /// The model layer (configuration, client, cache).
     #[error("model: {0}")]
     Llm(#[from] step_llm::LlmError),

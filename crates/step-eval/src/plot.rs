@@ -145,14 +145,12 @@ fn nice_step(span: f64) -> f64 {
 
 /// Renders a plot as PNG bytes.
 pub fn render(plot: &Plot) -> Result<Vec<u8>, EvalError> {
-    let font = FontRef::try_from_slice(FONT_BYTES).map_err(|e| EvalError::Config {
-        field: "plot font".into(),
-        message: e.to_string(),
-    })?;
-    let mut pm = Pixmap::new(W, H).ok_or_else(|| EvalError::Config {
-        field: "plot".into(),
-        message: "cannot allocate the image".into(),
-    })?;
+    let fail = |message: String| EvalError::Plot {
+        file: plot.title.clone(),
+        message,
+    };
+    let font = FontRef::try_from_slice(FONT_BYTES).map_err(|e| fail(format!("font: {e}")))?;
+    let mut pm = Pixmap::new(W, H).ok_or_else(|| fail("cannot allocate the image".into()))?;
     pm.fill(Color::WHITE);
     let xs: Vec<f64> = plot
         .series
@@ -250,8 +248,5 @@ pub fn render(plot: &Plot) -> Result<Vec<u8>, EvalError> {
         line(&mut pm, &[(lx, ly - 4.0), (lx + 22.0, ly - 4.0)], rgb, 2.5);
         text(&mut pm, &font, &s.name, lx + 28.0, ly, 12.0, dark);
     }
-    step_sim::render::encode_png(&pm).map_err(|e| EvalError::Config {
-        field: "plot".into(),
-        message: e.to_string(),
-    })
+    step_sim::render::encode_png(&pm).map_err(|e| fail(e.to_string()))
 }

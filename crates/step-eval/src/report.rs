@@ -88,6 +88,8 @@ struct Row {
     ok: bool,
     metrics: Option<UnitMetrics>,
     stage_failures: usize,
+    /// (stage, attempts) of each failed stage.
+    failed_stages: Vec<(String, u32)>,
     seconds: f64,
     calls: u64,
     tokens_in: u64,
@@ -100,7 +102,7 @@ fn load_rows(conn: &Connection, db: &Path) -> Result<Vec<Row>, EvalError> {
     let mut stmt = conn
         .prepare(
             "SELECT model, label, method, completion, rollouts, status, metrics, stage_failures,
-             seconds, calls, tokens_in, tokens_out, cost_usd FROM units ORDER BY idx",
+             seconds, calls, tokens_in, tokens_out, cost_usd, plan FROM units ORDER BY idx",
         )
         .map_err(|e| err(&e))?;
     let rows = stmt
@@ -116,6 +118,16 @@ fn load_rows(conn: &Connection, db: &Path) -> Result<Vec<Row>, EvalError> {
                 ok: r.get::<_, String>(5)? == "ok",
                 metrics: metrics.and_then(|m| serde_json::from_str(&m).ok()),
                 stage_failures: usize::try_from(u(7)?).unwrap_or(0),
+                failed_stages: r
+                    .get::<_, Option<String>>(13)?
+                    .and_then(|p| serde_json::from_str::<PlanFailures>(&p).ok())
+                    .map(|p| {
+                        p.failures
+                            .into_iter()
+                            .map(|f| (f.stage, f.attempts))
+                            .collect()
+                    })
+                    .unwrap_or_default(),
                 seconds: r.get(8)?,
                 calls: u(9)?,
                 tokens_in: u(10)?,
@@ -126,6 +138,13 @@ fn load_rows(conn: &Connection, db: &Path) -> Result<Vec<Row>, EvalError> {
         .map_err(|e| err(&e))?;
     rows.collect::<rusqlite::Result<Vec<_>>>()
         .map_err(|e| err(&e))
+}
+
+/// The part of a stored `PlanResult` the report needs.
+#[derive(Deserialize)]
+struct PlanFailures {
+    #[serde(default)]
+    failures: Vec<step_planner::StageFailure>,
 }
 
 /// Aggregates of a group of units.
@@ -490,6 +509,63 @@ fn build(rows: &[Row], run: &str) -> Report {
         ]);
     }
     tables.push(cmp);
+
+    // Failures, by stage: never folded into a metric, so shown on their own.
+    let mut fails = Table {
+        name: "failures".into(),
+        title: "Failed stages and failed units".into(),
+        caption: "a failed stage is an answer still invalid after the re-asks, or a failed model call; nothing is substituted for it. Errors are planner runs that failed outright (no metrics)".into(),
+        columns: ["Model", "Method", "Stage", "Units", "Attempts"]
+            .map(String::from)
+            .to_vec(),
+        rows: Vec::new(),
+    };
+    for (model, _) in &models {
+        for m in &methods {
+            let mine: Vec<&Row> = rows
+                .iter()
+                .filter(|r| r.model == *model && r.method == *m)
+                .collect();
+            let mut by_stage: std::collections::BTreeMap<&str, (usize, u64)> =
+                std::collections::BTreeMap::new();
+            for r in &mine {
+                for (stage, attempts) in &r.failed_stages {
+                    let e = by_stage.entry(stage.as_str()).or_default();
+                    e.0 += 1;
+                    e.1 += u64::from(*attempts);
+                }
+            }
+            let errors = mine.iter().filter(|r| !r.ok).count();
+            for (stage, (n, attempts)) in by_stage {
+                fails.rows.push(vec![
+                    Value::from(model.as_str()),
+                    Value::from(m.as_str()),
+                    Value::from(stage),
+                    int(n),
+                    Value::from(attempts),
+                ]);
+            }
+            if errors > 0 {
+                fails.rows.push(vec![
+                    Value::from(model.as_str()),
+                    Value::from(m.as_str()),
+                    Value::from("(planner error)"),
+                    int(errors),
+                    Value::Null,
+                ]);
+            }
+        }
+    }
+    if fails.rows.is_empty() {
+        fails.rows.push(vec![
+            Value::from("—"),
+            Value::from("—"),
+            Value::from("none"),
+            int(0),
+            Value::Null,
+        ]);
+    }
+    tables.push(fails);
 
     // Runtime.
     let mut rt = Table {

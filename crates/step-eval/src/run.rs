@@ -723,8 +723,8 @@ pub async fn run_eval(config: &EvalConfig) -> Result<RunSummary, EvalError> {
         let Some(joined) = set.join_next().await else {
             break;
         };
-        let outcome = joined.map_err(|e| EvalError::Config {
-            field: "runtime".into(),
+        let outcome = joined.map_err(|e| EvalError::Runtime {
+            unit: String::new(),
             message: format!("a unit's task died: {e}"),
         })?;
         store(&mut conn, &db, &outcome, &ctx.prices)?;

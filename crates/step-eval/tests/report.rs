@@ -52,7 +52,7 @@ fn report_md_snapshot() {
             "INSERT INTO units (idx, unit_id, model, label, instance, task, method, completion,
              rollouts, k, n, status, error, metrics, plan, stage_failures, seconds, calls,
              cache_hits, tokens_in, tokens_out, cost_usd)
-             VALUES (?1, ?2, ?3, ?4, 'i', 'Arch', ?5, ?6, ?7, 3, 9, ?8, ?9, ?10, NULL, ?11,
+             VALUES (?1, ?2, ?3, ?4, 'i', 'Arch', ?5, ?6, ?7, 3, 9, ?8, ?9, ?10, ?17, ?11,
              ?12, ?13, 0, ?14, ?15, ?16)",
             params![
                 idx,
@@ -75,6 +75,9 @@ fn report_md_snapshot() {
                 } else {
                     0.0
                 },
+                (stage_failures > 0).then_some(
+                    r#"{"failures":[{"stage":"action_prediction","error":"line 2: not a step","raw_output":"Pick block 9","attempts":2}]}"#
+                ),
             ],
         )
         .unwrap();
