@@ -1,7 +1,22 @@
-//! # step-eval: the evaluation of STEP (paper §IV)
+//! # step-eval: the evaluation of STEP (paper §IV–V)
 //!
-//! * [`handover`] — cut a recorded instance at `x` % completion into a hand-over with its
-//!   ground truth, and the dataset's example pool as in-context examples.
+//! The layer above the planner: it turns recorded instances into hand-overs, runs the
+//! planners on them, executes their plans against the rules from the *true* state and
+//! scores them, and writes the paper's tables.
+//!
+//! * [`handover`] — cut an instance at `x` % completion (`k = round(x·n/100)`, clamped to
+//!   `1..n−1`) into a [`step_planner::HandOver`] with its ground truth; the dataset's
+//!   example pool as in-context examples.
+//! * [`metrics`] — the executor (plan parameters when valid from the true state, else
+//!   seeded uniform draws over the reachable outcomes, averaged over `R` draws) and the
+//!   metrics: executability, final-state error (relabeling-invariant and exact), LCS,
+//!   task correctness, current-state error.
+//! * [`run`] — `step eval`: units (instance × model × method × completion × rollouts) with
+//!   bounded concurrency, each committed to `RUN/results.sqlite` as it finishes;
+//!   resumable; `RUN/results.jsonl` rewritten in unit order.
+//! * [`report`] — `step report`: `report.md`, `report.json`, `report.html` and the
+//!   [`plot`]s; every table names its model, and `sim` figures say "simulated model".
+//! * [`demo`] — `step demo`: a small dataset, sim and oracle, the whole report offline.
 
 pub mod demo;
 mod error;
@@ -13,3 +28,6 @@ pub mod run;
 
 pub use error::EvalError;
 pub use handover::{EXAMPLE_COMPLETION_PCT, cut, example_pool, hand_over};
+pub use metrics::{UnitMetrics, execute, score};
+pub use report::{Report, ReportFiles, write_report};
+pub use run::{EvalConfig, RunSummary, Unit, run_eval};

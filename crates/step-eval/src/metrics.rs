@@ -17,7 +17,7 @@
 //!   counted separately in reports.
 //! * Final-state error: distance of the final achievable state from the recorded `S_n`,
 //!   relabeling-invariant (`min` over the 120 relabelings, [`step_world::Goal`]) — the
-//!   primary figure — and with exact labels ([`step_world::distance`]).
+//!   primary figure — and with exact labels ([`step_world::distance()`]).
 //! * LCS %: longest common subsequence (gaps allowed) of the predicted and the remaining
 //!   recorded steps over the longer length; both empty scores 100.
 //! * Task correctness: the estimated task is in `Tp_k`; missing when task estimation
