@@ -291,7 +291,7 @@ fn build(rows: &[Row], run: &str) -> Report {
             name: format!("main/{model}"),
             title: "Comparison with the baseline".into(),
             caption: format!(
-                "{caption}{}; final error relabeling-invariant, exact-label error in its own column",
+                "{caption}{}; final error relabeling-invariant (exact labels in parentheses)",
                 if step_r > 0 {
                     format!("; STEP with {step_r} rollout(s)")
                 } else {
@@ -716,20 +716,22 @@ pub fn to_html(r: &Report) -> String {
             html_escape(&t.title),
             html_escape(&t.caption)
         );
+        let (columns, rows) = display(t);
         let _ = writeln!(
             s,
             "<tr>{}</tr>",
-            t.columns
+            columns
                 .iter()
                 .map(|c| format!("<th>{}</th>", html_escape(c)))
                 .collect::<String>()
         );
-        for row in &t.rows {
+        for cells in rows {
             let _ = writeln!(
                 s,
                 "<tr>{}</tr>",
-                row.iter()
-                    .map(|v| format!("<td>{}</td>", html_escape(&cell(v))))
+                cells
+                    .iter()
+                    .map(|c| format!("<td>{}</td>", html_escape(c)))
                     .collect::<String>()
             );
         }
@@ -761,6 +763,48 @@ fn cell(v: &Value) -> String {
     }
 }
 
+const FINAL: &str = "Final err. ↓";
+const FINAL_EXACT: &str = "Final err. exact ↓";
+
+/// A table as shown to people: the exact-label final error goes in parentheses after the
+/// relabeling-invariant one, as the paper's layout has one final-error column. The JSON
+/// keeps both as numbers.
+fn display(t: &Table) -> (Vec<String>, Vec<Vec<String>>) {
+    let merge = t
+        .columns
+        .iter()
+        .position(|c| c == FINAL_EXACT)
+        .filter(|&i| i > 0 && t.columns.get(i - 1).is_some_and(|c| c == FINAL));
+    let Some(x) = merge else {
+        let rows = t
+            .rows
+            .iter()
+            .map(|r| r.iter().map(cell).collect())
+            .collect();
+        return (t.columns.clone(), rows);
+    };
+    let mut cols = t.columns.clone();
+    cols.remove(x);
+    if let Some(c) = cols.get_mut(x - 1) {
+        *c = format!("{FINAL} (exact)");
+    }
+    let rows = t
+        .rows
+        .iter()
+        .map(|r| {
+            let mut cells: Vec<String> = r.iter().map(cell).collect();
+            if x < cells.len() {
+                let exact = cells.remove(x);
+                if let Some(c) = cells.get_mut(x - 1) {
+                    *c = format!("{c} ({exact})");
+                }
+            }
+            cells
+        })
+        .collect();
+    (cols, rows)
+}
+
 /// The Markdown form of a report.
 pub fn to_markdown(r: &Report) -> String {
     let mut s = String::new();
@@ -774,18 +818,14 @@ pub fn to_markdown(r: &Report) -> String {
     for t in &r.tables {
         let _ = writeln!(s, "## {}\n", t.title);
         let _ = writeln!(s, "*{}*\n", t.caption);
-        let _ = writeln!(s, "| {} |", t.columns.join(" | "));
+        let (columns, rows) = display(t);
+        let _ = writeln!(s, "| {} |", columns.join(" | "));
         let _ = writeln!(
             s,
             "|{}|",
-            t.columns
-                .iter()
-                .map(|_| "---")
-                .collect::<Vec<_>>()
-                .join("|")
+            columns.iter().map(|_| "---").collect::<Vec<_>>().join("|")
         );
-        for row in &t.rows {
-            let cells: Vec<String> = row.iter().map(cell).collect();
+        for cells in rows {
             let _ = writeln!(s, "| {} |", cells.join(" | "));
         }
         s.push('\n');
