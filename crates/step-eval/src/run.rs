@@ -126,6 +126,27 @@ impl EvalConfig {
         if self.rollouts.is_empty() || self.rollouts.contains(&0) {
             return bad("rollouts", "one or more values ≥ 1".into());
         }
+        fn dup<T: Ord + std::fmt::Debug>(v: &[T]) -> Option<&T> {
+            let mut seen = BTreeSet::new();
+            v.iter().find(|x| !seen.insert(*x))
+        }
+        let methods: Vec<String> = self
+            .methods
+            .iter()
+            .map(|m| m.trim().to_ascii_lowercase())
+            .collect();
+        if let Some(d) = dup(&methods) {
+            return bad("methods", format!("{d} is listed twice"));
+        }
+        if let Some(d) = dup(&self.models) {
+            return bad("model", format!("{d} is listed twice"));
+        }
+        if let Some(d) = dup(&self.completions) {
+            return bad("completion", format!("{d} is listed twice"));
+        }
+        if let Some(d) = dup(&self.rollouts) {
+            return bad("rollouts", format!("{d} is listed twice"));
+        }
         if self.sample == Some(0) {
             return bad("sample", "at least one instance".into());
         }

@@ -74,4 +74,13 @@ async fn a_resumed_run_matches_an_uninterrupted_one() {
     .unwrap_err()
     .to_string();
     assert!(err.contains("draws: was 2, now 3"), "{err}");
+
+    let err = run_eval(&EvalConfig {
+        completions: vec![50, 50],
+        ..config(&ds, &tmp.path().join("dup"))
+    })
+    .await
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("50 is listed twice"), "{err}");
 }
