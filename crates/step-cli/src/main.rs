@@ -11,6 +11,7 @@ use clap::{Parser, Subcommand};
 
 mod dataset_cmd;
 mod domain_cmd;
+mod eval_cmd;
 mod model_cmd;
 mod plan_cmd;
 mod render_cmd;
@@ -31,6 +32,13 @@ enum Command {
     /// Synthetic datasets: generate, check, stats.
     #[command(subcommand)]
     Dataset(dataset_cmd::DatasetCmd),
+    /// The offline demo: a small dataset, baseline and STEP with the simulated model and the
+    /// oracle at four completions, and the report.
+    Demo(eval_cmd::DemoArgs),
+    /// Evaluate methods on a dataset (resumable); results in RUN/results.sqlite and .jsonl.
+    Eval(Box<eval_cmd::EvalArgs>),
+    /// Write RUN/report.md and report.json with the paper's tables.
+    Report(eval_cmd::ReportArgs),
     /// Plan one hand-over with STEP or the baseline (sim, oracle or a real model).
     Plan(Box<plan_cmd::PlanArgs>),
     /// Render a state as the workstation camera sees it (PNG).
@@ -59,6 +67,9 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Domain(cmd) => domain_cmd::run(cmd),
         Command::Dataset(cmd) => dataset_cmd::run(cmd),
+        Command::Demo(args) => eval_cmd::run_demo(args),
+        Command::Eval(args) => eval_cmd::run_eval(args),
+        Command::Report(args) => eval_cmd::run_report(args),
         Command::Plan(args) => plan_cmd::run(args),
         Command::Render(args) => render_cmd::run(args),
         Command::Model(ModelCmd::Ping { model, config }) => {
