@@ -14,20 +14,27 @@
 //! concurrently, and so do the five block questions; the rest is a chain.
 //! [`Schedule::Pipelined`] also starts the first rollout's action prediction, which needs
 //! the task but no state, as soon as the task is known, alongside state estimation.
-//! [`Schedule::Sequential`] is the paper's one-call-at-a-time order. All give the same
-//! [`PlanResult`]; only the time differs. Every query draws `n` samples and the runner's [`step_llm::Selection`]
+//! [`Schedule::Speculative`] also sends the propagation queries of a whole rollout at
+//! once, along the states the world rules predict, and keeps each answer only where the
+//! model's own state matched the guess. [`Schedule::Sequential`] is the paper's
+//! one-call-at-a-time order. All give the same [`PlanResult`] for a model that answers
+//! the same request the same way (the `sim` model, a cache); only the time, and for the
+//! last two the number of calls, differ. Every query draws `n` samples and the runner's [`step_llm::Selection`]
 //! keeps one; an answer that fails validation is asked again (`reask` times) with the
 //! error appended to the conversation, then recorded as a [`StageFailure`] — never
 //! replaced by a default.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::sync::Arc;
 
-use futures_util::future::join_all;
+use futures_util::StreamExt;
+use futures_util::future::{BoxFuture, join_all};
+use futures_util::stream::FuturesOrdered;
 use serde::Serialize;
 use serde_json::json;
 use step_llm::{ChatRequest, Message, ModelRunner, Payload};
-use step_world::{BlockId, State, StepAction, Task, TaskSet, schema};
+use step_world::solver::{ArmUse, lower_bound};
+use step_world::{BlockId, State, StepAction, Task, TaskSet, outcomes, schema};
 
 use crate::describe::describe_change;
 use crate::error::{ParseError, PlannerError};
@@ -75,6 +82,21 @@ pub enum Schedule {
     /// then fails, or the estimated state is already the goal, that prediction is
     /// discarded unused: one call more than the other schedules, the same result.
     Pipelined,
+    /// [`Self::Pipelined`], and propagation is speculative: for the actions still to
+    /// propagate, the states the world rules predict (the outcome closest to the goal)
+    /// are guessed and every propagation query along that path is sent at once; an
+    /// answer is kept only if the state it was asked about is the state the model
+    /// actually predicted, i.e. exactly the request the sequential schedule would send.
+    /// From the first wrong guess on, the path is guessed again from the model's state.
+    /// Answers after a wrong guess are paid for and discarded; a rollout's propagation
+    /// takes about two round trips when the guesses hold.
+    Speculative,
+}
+
+impl Schedule {
+    fn early_prediction(self) -> bool {
+        matches!(self, Schedule::Pipelined | Schedule::Speculative)
+    }
 }
 
 impl std::fmt::Display for Schedule {
@@ -83,6 +105,7 @@ impl std::fmt::Display for Schedule {
             Schedule::Sequential => "sequential",
             Schedule::Concurrent => "concurrent",
             Schedule::Pipelined => "pipelined",
+            Schedule::Speculative => "speculative",
         })
     }
 }
@@ -94,8 +117,10 @@ impl std::str::FromStr for Schedule {
             "sequential" => Ok(Schedule::Sequential),
             "concurrent" => Ok(Schedule::Concurrent),
             "pipelined" => Ok(Schedule::Pipelined),
+            "speculative" => Ok(Schedule::Speculative),
             other => Err(format!(
-                "unknown schedule `{other}` (expected sequential, concurrent or pipelined)"
+                "unknown schedule `{other}` (expected sequential, concurrent, pipelined or \
+                 speculative)"
             )),
         }
     }
@@ -287,11 +312,11 @@ impl Pipeline {
                 let state = self.estimate_state(h).await;
                 (task, state, None)
             }
-            Schedule::Concurrent => {
+            schedule if !schedule.early_prediction() => {
                 let (task, state) = tokio::join!(self.estimate_task(h), self.estimate_state(h));
                 (task, state, None)
             }
-            Schedule::Pipelined => {
+            _ => {
                 // The first action prediction depends on the task and the hand-over
                 // only, so it runs while the state is still being estimated.
                 let task_then_actions = async {
@@ -384,16 +409,52 @@ impl Pipeline {
             };
             let mut prop_history = history.clone();
             let mut failed = false;
+            // Speculative schedule: the guessed propagations in flight, in action order,
+            // and the action index of the next one.
+            let mut guessed: Option<(usize, Speculation<'_>)> = None;
             for (j, action) in predicted.iter().enumerate() {
                 if self.config.early_stop && trace.d_t.last() == Some(&0) {
                     trace.stopped_early = j < predicted.len();
                     break;
                 }
                 let before = trace.states.last().copied().unwrap_or(current);
-                match self
-                    .propagate(h, task, &prop_history, &before, action)
-                    .await?
-                {
+                let answer = if self.config.schedule == Schedule::Speculative {
+                    let mut hit = None;
+                    // Checked before waiting: an answer about a wrong state is not awaited.
+                    if let Some((next, batch)) = guessed.as_mut()
+                        && *next == j
+                        && batch.states.front() == Some(&before)
+                    {
+                        *next += 1;
+                        batch.states.pop_front();
+                        if let Some((_, answer)) = batch.answers.next().await {
+                            hit = Some(answer);
+                        }
+                    }
+                    match hit {
+                        Some(answer) => answer,
+                        None => {
+                            // A wrong guess or the end of the guessed path: drop what is
+                            // in flight and guess again from the model's state.
+                            let mut batch =
+                                self.speculate(h, task, &prop_history, before, &predicted[j..]);
+                            batch.states.pop_front();
+                            let first = batch.answers.next().await;
+                            guessed = Some((j + 1, batch));
+                            match first {
+                                Some((_, answer)) => answer,
+                                None => {
+                                    self.propagate(h, task, &prop_history, &before, action)
+                                        .await
+                                }
+                            }
+                        }
+                    }
+                } else {
+                    self.propagate(h, task, &prop_history, &before, action)
+                        .await
+                };
+                match answer? {
                     Ok((description, next)) => {
                         trace.descriptions.push(description);
                         trace.d_t.push(task.distance(&next));
@@ -437,6 +498,42 @@ impl Pipeline {
             }
         }
         Ok(())
+    }
+
+    /// Propagation of `actions` from `state`, all in flight at once, along the states
+    /// the rules predict; the answers come out in action order, each with the state it
+    /// was asked about. The guessed path ends where the rules give no outcome or, with
+    /// early stop, at the first guessed state at the goal (the sequential loop does not
+    /// propagate from there; `state` itself is not one, the loop checked it).
+    fn speculate<'a>(
+        &'a self,
+        h: &'a HandOver,
+        task: &'a Task,
+        history: &[StepAction],
+        state: State,
+        actions: &[StepAction],
+    ) -> Speculation<'a> {
+        let mut batch = Speculation {
+            states: VecDeque::new(),
+            answers: FuturesOrdered::new(),
+        };
+        let mut hist = history.to_vec();
+        let mut at = Some(state);
+        for action in actions.iter().copied() {
+            let Some(s) = at else { break };
+            if self.config.early_stop && task.distance(&s) == 0 && hist.len() > history.len() {
+                break;
+            }
+            let asked = hist.clone();
+            batch.states.push_back(s);
+            batch.answers.push_back(Box::pin(async move {
+                let answer = self.propagate(h, task, &asked, &s, &action).await;
+                (s, answer)
+            }));
+            hist.push(action);
+            at = guess_next(task, &s, &action);
+        }
+        batch
     }
 
     // ---- stages ------------------------------------------------------------------
@@ -534,7 +631,9 @@ impl Pipeline {
             }));
         }
         let answers = match self.config.schedule {
-            Schedule::Concurrent | Schedule::Pipelined => join_all(questions).await,
+            Schedule::Concurrent | Schedule::Pipelined | Schedule::Speculative => {
+                join_all(questions).await
+            }
             Schedule::Sequential => {
                 let mut answers = Vec::with_capacity(questions.len());
                 for q in questions {
@@ -763,6 +862,34 @@ fn check_png(png: &[u8]) -> Result<(), PlannerError> {
             head: hex::encode(png.get(..8).unwrap_or(png)),
         })
     }
+}
+
+/// A speculative propagation: the state it was asked about, and the answer.
+type Guessed = (
+    State,
+    Result<Result<(String, State), StageFailure>, PlannerError>,
+);
+
+/// Speculative propagations in flight, yielding in action order, with the states they
+/// were asked about (not yet consumed). Dropping it cancels the calls still running:
+/// they leave no call record (a real endpoint may still bill them).
+struct Speculation<'a> {
+    states: VecDeque<State>,
+    answers: FuturesOrdered<BoxFuture<'a, Guessed>>,
+}
+
+/// The rules' guess of the model's next state: the outcome closest to the goal (lower
+/// bound on the remaining steps, then `d_T`), the first on ties.
+fn guess_next(task: &Task, state: &State, action: &StepAction) -> Option<State> {
+    outcomes(state, action)
+        .into_iter()
+        .map(|(_, s)| s)
+        .min_by_key(|s| {
+            (
+                lower_bound(s, &task.relabeled, ArmUse::Two).unwrap_or(u32::MAX),
+                task.distance(s),
+            )
+        })
 }
 
 fn texts(steps: &[StepAction]) -> Vec<String> {

@@ -1,7 +1,7 @@
-//! Schedules: the paper's sequential order, the concurrent and the pipelined one give
-//! byte-identical plans (sequential and concurrent send exactly the same requests,
-//! pipelined at most one unused action prediction more); behind the latency model
-//! concurrent is shorter than sequential and pipelined shorter still.
+//! Schedules: the paper's sequential order, the concurrent, pipelined and speculative
+//! ones give byte-identical plans (sequential and concurrent send exactly the same
+//! requests, pipelined at most one unused action prediction more, speculative a superset);
+//! behind the latency model each is shorter than the one before.
 //! Timing is virtual (paused tokio time), so the durations are exact and deterministic.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -107,6 +107,15 @@ async fn check_all_schedules(seed: u64, profile: &SimProfile) -> usize {
         assert!(dropped <= 2, "{what}");
         unused += dropped;
         assert_eq!(rs, rp, "{what}");
+        let spec = run(sim(seed, profile.clone(), None), &h, Schedule::Speculative).await;
+        assert_eq!(seq.json, spec.json, "{what}");
+        let rspec = requests(&spec.records);
+        for (stage, hashes) in &rs {
+            let sent = rspec.get(stage).cloned().unwrap_or_default();
+            for x in hashes {
+                assert!(sent.contains(x), "{what}: {stage} request not sent");
+            }
+        }
     }
     unused
 }
@@ -162,10 +171,10 @@ async fn sequential_sends_one_call_at_a_time_in_the_papers_order() {
 }
 
 #[tokio::test(start_paused = true)]
-async fn concurrent_and_pipelined_are_shorter_behind_the_latency_model() {
+async fn each_schedule_is_shorter_behind_the_latency_model() {
     let ts = tasks();
     let gpt_4o = LatencyProfile::gpt_4o();
-    let mut total = [Duration::ZERO; 3];
+    let mut total = [Duration::ZERO; 4];
     for (task, k) in CASES {
         let h = handover(&ts, task, k);
         let what = format!("{task} at {k}");
@@ -173,10 +182,13 @@ async fn concurrent_and_pipelined_are_shorter_behind_the_latency_model() {
         let seq = run(model(), &h, Schedule::Sequential).await;
         let con = run(model(), &h, Schedule::Concurrent).await;
         let pip = run(model(), &h, Schedule::Pipelined).await;
+        let spec = run(model(), &h, Schedule::Speculative).await;
         assert_eq!(seq.json, con.json, "{what}");
         assert_eq!(seq.json, pip.json, "{what}");
+        assert_eq!(seq.json, spec.json, "{what}");
         assert!(con.virtual_time < seq.virtual_time, "{what}");
         assert!(pip.virtual_time < con.virtual_time, "{what}");
+        assert!(spec.virtual_time <= pip.virtual_time, "{what}");
         // Sequential time is exactly the sum of the calls' delays.
         let sum: Duration = seq
             .records
@@ -187,16 +199,23 @@ async fn concurrent_and_pipelined_are_shorter_behind_the_latency_model() {
         total[0] += seq.virtual_time;
         total[1] += con.virtual_time;
         total[2] += pip.virtual_time;
+        total[3] += spec.virtual_time;
     }
     let ratio = |a: Duration| a.as_secs_f64() / total[0].as_secs_f64();
     eprintln!(
-        "vs sequential ({:?}): concurrent {:.3}, pipelined {:.3}",
+        "vs sequential ({:?}): concurrent {:.3}, pipelined {:.3}, speculative {:.3}",
         total[0],
         ratio(total[1]),
-        ratio(total[2])
+        ratio(total[2]),
+        ratio(total[3])
     );
-    // Deterministic (virtual time, seeded model): the measured ratios are about 0.81
-    // and 0.77.
+    // Deterministic (virtual time, seeded model): the measured ratios are 0.855, 0.811
+    // and 0.465.
     assert!(ratio(total[1]) < 0.9);
+    assert!(
+        ratio(total[3]) < 0.5,
+        "speculative halves the paper's schedule"
+    );
     assert!(ratio(total[2]) < ratio(total[1]));
+    assert!(ratio(total[3]) < ratio(total[2]));
 }
