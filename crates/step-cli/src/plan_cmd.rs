@@ -217,39 +217,11 @@ fn load_hand_over(args: &PlanArgs) -> Result<Loaded> {
 }
 
 fn write_storyboard(path: &PathBuf, truth: Option<&State>, r: &PlanResult) -> Result<()> {
-    let mut states = Vec::new();
-    let mut labels = Vec::new();
-    if let Some(t) = truth {
-        states.push(*t);
-        labels.push("ground truth S_k".to_string());
+    let opts = step_sim::render::RenderOptions::default();
+    let (png, skipped) = step_eval::storyboard::storyboard(truth, r, &opts)?;
+    for note in skipped {
+        eprintln!("storyboard: {note}");
     }
-    for (i, s) in r.states.iter().enumerate() {
-        let d = r
-            .d_t
-            .get(i)
-            .map(|d| format!(" d_T {d}"))
-            .unwrap_or_default();
-        let label = if i == 0 {
-            format!("estimated S_k{d}")
-        } else {
-            format!("after step {i}{d}")
-        };
-        // A model may predict a state that cannot exist; it has no layout to draw.
-        if let Err(e) = s.validate() {
-            eprintln!("storyboard: {label} is not drawn: {e}");
-            continue;
-        }
-        states.push(*s);
-        labels.push(label);
-    }
-    if states.is_empty() {
-        bail!("nothing to draw: the plan has no states");
-    }
-    let png = step_sim::render::storyboard_png(
-        &states,
-        &labels,
-        &step_sim::render::RenderOptions::default(),
-    )?;
     std::fs::write(path, png).with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }

@@ -40,6 +40,13 @@ fn demo_runs_offline_and_writes_the_report() {
     for method in ["| baseline | 30 |", "| step | 90 |", "| oracle | 50 |"] {
         assert!(report.contains(method), "{method}");
     }
+    let html = std::fs::read_to_string(tmp.path().join("run/report.html")).unwrap();
+    assert!(
+        html.contains("<h2>Storyboards</h2>"),
+        "storyboards of a few instances"
+    );
+    let board = std::fs::read(tmp.path().join("run/storyboards/0.png")).unwrap();
+    assert_eq!(&board[1..4], b"PNG");
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(tmp.path().join("run/report.json")).unwrap())
             .unwrap();

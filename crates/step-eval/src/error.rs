@@ -57,6 +57,12 @@ pub enum EvalError {
         /// What happened.
         message: String,
     },
+    /// A storyboard could not be drawn.
+    #[error("storyboard: {message}")]
+    Storyboard {
+        /// What happened.
+        message: String,
+    },
     /// A unit's task died (a bug: units never panic by design).
     #[error("unit {unit}: {message}")]
     Runtime {

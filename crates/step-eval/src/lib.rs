@@ -16,6 +16,8 @@
 //!   resumable; `RUN/results.jsonl` rewritten in unit order.
 //! * [`report`] — `step report`: `report.md`, `report.json`, `report.html` and the
 //!   [`plot`]s; every table names its model, and `sim` figures say "simulated model".
+//! * [`storyboard`] — the ground-truth hand-over state beside the predicted states, as one
+//!   PNG (`step plan --storyboard`, and a few units in `report.html`).
 //! * [`demo`] — `step demo`: a small dataset, sim and oracle, the whole report offline.
 
 pub mod demo;
@@ -25,6 +27,7 @@ pub mod metrics;
 pub mod plot;
 pub mod report;
 pub mod run;
+pub mod storyboard;
 
 pub use error::EvalError;
 pub use handover::{EXAMPLE_COMPLETION_PCT, cut, example_pool, hand_over};

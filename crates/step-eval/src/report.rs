@@ -700,6 +700,11 @@ fn html_escape(s: &str) -> String {
 
 /// The HTML form of a report, with its plots (paths relative to the run directory).
 pub fn to_html(r: &Report) -> String {
+    to_html_with(r, &[])
+}
+
+/// The HTML form with storyboards: (image path relative to the run directory, caption).
+pub fn to_html_with(r: &Report, storyboards: &[(String, String)]) -> String {
     let mut s = String::from(
         "<!doctype html>\n<html><head><meta charset=\"utf-8\"><title>STEP evaluation report</title>\n<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse;margin-bottom:1.5em}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}caption{text-align:left;font-style:italic;padding:4px 0}</style></head><body>\n",
     );
@@ -747,6 +752,19 @@ pub fn to_html(r: &Report) -> String {
             );
         }
     }
+    if !storyboards.is_empty() {
+        s.push_str("<h2>Storyboards</h2>\n<p>The ground-truth hand-over state, then STEP's estimated current state and every predicted state.</p>\n");
+        for (img, caption) in storyboards {
+            let _ = writeln!(
+                s,
+                "<figure><img src=\"{}\" alt=\"storyboard\" style=\"max-width:100%\"><figcaption>{}</figcaption></figure>",
+                html_escape(img),
+                html_escape(caption)
+            );
+        }
+    }
+    // A check for headless browsers (scripts/check-report-html.sh): every image loaded.
+    s.push_str("<script>window.addEventListener('load',function(){var bad=[].filter.call(document.images,function(i){return !(i.complete&&i.naturalWidth>0)});document.body.setAttribute('data-images',bad.length?'broken '+bad.length:'ok '+document.images.length)});</script>\n");
     s.push_str("</body></html>\n");
     s
 }
@@ -876,7 +894,8 @@ pub fn write_report(run_dir: &Path) -> Result<ReportFiles, EvalError> {
     }
     let report = build_report(run_dir)?;
     let html = run_dir.join(REPORT_HTML);
-    std::fs::write(&html, to_html(&report)).map_err(|e| EvalError::io(&html, e))?;
+    let boards = crate::storyboard::report_storyboards(run_dir)?;
+    std::fs::write(&html, to_html_with(&report, &boards)).map_err(|e| EvalError::io(&html, e))?;
     let text = to_markdown(&report);
     let markdown = run_dir.join(REPORT_MD);
     std::fs::write(&markdown, &text).map_err(|e| EvalError::io(&markdown, e))?;

@@ -683,6 +683,14 @@ pub async fn run_eval(config: &EvalConfig) -> Result<RunSummary, EvalError> {
     let mut conn = open_db(&config.out)?;
     let db = config.out.join(RESULTS_DB);
     check_config(&conn, &config.out, &fingerprint(config)?)?;
+    conn.execute(
+        "INSERT OR REPLACE INTO run_config (key, value) VALUES (?1, ?2)",
+        params![
+            crate::storyboard::DATASET_DIR_KEY,
+            config.dataset.display().to_string()
+        ],
+    )
+    .map_err(|e| EvalError::db(&config.out.join(RESULTS_DB), e))?;
     // Calls of a unit whose row never committed (an interrupted run) are dropped: the
     // unit runs again and records them again.
     conn.execute(
