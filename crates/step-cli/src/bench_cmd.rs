@@ -1,11 +1,12 @@
 //! `step bench latency`: how long STEP takes per hand-over against the baseline, and how
-//! much of that the concurrent schedule saves, with the simulated model behind the
-//! latency model (GPT-4o-like delays, real sleeps) so the figures measure the schedule.
+//! much of that each schedule saves, with the simulated model behind the latency model
+//! (GPT-4o-like delays, real sleeps) so the figures measure the schedule.
 //!
 //! Modes, each run over the same hand-overs one instance after another: the baseline,
-//! STEP with the paper's sequential schedule, STEP with the concurrent schedule. A second
-//! pass without any delay measures the local overhead per call (prompt rendering,
-//! parsing, `d_T`, rules, the simulated answers themselves).
+//! and STEP under each [`Schedule`]: the paper's sequential one, concurrent, pipelined
+//! and speculative (all give the same plans). A second pass without any delay measures
+//! the local overhead per call (prompt rendering, parsing, `d_T`, rules, the simulated
+//! answers themselves).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -65,15 +66,18 @@ pub enum Mode {
     StepConcurrent,
     /// STEP, the pipelined schedule (first action prediction alongside state estimation).
     StepPipelined,
+    /// STEP, the speculative schedule (propagation along rule-guessed states, checked).
+    StepSpeculative,
 }
 
 impl Mode {
     /// Every mode, in table order.
-    pub const ALL: [Mode; 4] = [
+    pub const ALL: [Mode; 5] = [
         Mode::Baseline,
         Mode::StepSequential,
         Mode::StepConcurrent,
         Mode::StepPipelined,
+        Mode::StepSpeculative,
     ];
 
     fn label(self) -> &'static str {
@@ -82,13 +86,17 @@ impl Mode {
             Mode::StepSequential => "step-sequential",
             Mode::StepConcurrent => "step-concurrent",
             Mode::StepPipelined => "step-pipelined",
+            Mode::StepSpeculative => "step-speculative",
         }
     }
 
     fn method(self) -> Method {
         match self {
             Mode::Baseline => Method::Baseline,
-            Mode::StepSequential | Mode::StepConcurrent | Mode::StepPipelined => Method::Step,
+            Mode::StepSequential
+            | Mode::StepConcurrent
+            | Mode::StepPipelined
+            | Mode::StepSpeculative => Method::Step,
         }
     }
 
@@ -97,6 +105,7 @@ impl Mode {
             Mode::StepSequential => Schedule::Sequential,
             Mode::Baseline | Mode::StepConcurrent => Schedule::Concurrent,
             Mode::StepPipelined => Schedule::Pipelined,
+            Mode::StepSpeculative => Schedule::Speculative,
         }
     }
 }
@@ -436,6 +445,7 @@ mod tests {
             aggregate(Mode::StepSequential, &[s(8000, 20), s(8000, 20)]),
             aggregate(Mode::StepConcurrent, &[s(4000, 20), s(4000, 20)]),
             aggregate(Mode::StepPipelined, &[s(3000, 21), s(3000, 21)]),
+            aggregate(Mode::StepSpeculative, &[s(2000, 25), s(2000, 25)]),
         ];
         let t = render_table(&stats);
         for m in Mode::ALL {
@@ -443,7 +453,10 @@ mod tests {
         }
         assert!(t.contains("median / baseline: step-sequential 8.00"), "{t}");
         assert!(
-            t.contains("median / step-sequential: step-concurrent 0.50, step-pipelined 0.38"),
+            t.contains(
+                "median / step-sequential: step-concurrent 0.50, step-pipelined 0.38, \
+                 step-speculative 0.25"
+            ),
             "{t}"
         );
     }
