@@ -219,3 +219,24 @@ async fn each_schedule_is_shorter_behind_the_latency_model() {
     assert!(ratio(total[2]) < ratio(total[1]));
     assert!(ratio(total[3]) < ratio(total[2]));
 }
+
+#[test]
+fn schedules_parse_and_print_and_default_to_concurrent() {
+    for s in [
+        Schedule::Sequential,
+        Schedule::Concurrent,
+        Schedule::Pipelined,
+        Schedule::Speculative,
+    ] {
+        assert_eq!(s.to_string().parse::<Schedule>(), Ok(s));
+    }
+    assert_eq!(" Sequential ".parse::<Schedule>(), Ok(Schedule::Sequential));
+    assert!("fused".parse::<Schedule>().is_err());
+    assert_eq!(PipelineConfig::default().schedule, Schedule::Concurrent);
+    // Time only: the schedule is not among the options that change outputs.
+    let (p, _) = pipeline(
+        sim(1, SimProfile::default(), None),
+        PipelineConfig::default(),
+    );
+    assert!(!p.options("step").contains_key("schedule"));
+}
