@@ -9,6 +9,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod bench_cmd;
 mod dataset_cmd;
 mod domain_cmd;
 mod eval_cmd;
@@ -26,6 +27,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Benchmarks that need the whole stack (see BENCHMARKS.md).
+    #[command(subcommand)]
+    Bench(BenchCmd),
     /// The world model: tasks, the state schema, rule checks, the symbolic planner, PDDL.
     #[command(subcommand)]
     Domain(domain_cmd::DomainCmd),
@@ -49,6 +53,12 @@ enum Command {
 }
 
 #[derive(Subcommand)]
+enum BenchCmd {
+    /// Time per hand-over of the baseline and STEP in each schedule, under a latency model.
+    Latency(bench_cmd::BenchLatencyArgs),
+}
+
+#[derive(Subcommand)]
 enum ModelCmd {
     /// One tiny call to a model endpoint: latency and the capabilities it shows.
     Ping {
@@ -65,6 +75,7 @@ enum ModelCmd {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
+        Command::Bench(BenchCmd::Latency(args)) => bench_cmd::run_latency(args),
         Command::Domain(cmd) => domain_cmd::run(cmd),
         Command::Dataset(cmd) => dataset_cmd::run(cmd),
         Command::Demo(args) => eval_cmd::run_demo(args),
