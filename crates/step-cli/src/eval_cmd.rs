@@ -44,6 +44,12 @@ pub struct EvalArgs {
     /// Config file for real model profiles (default: $STEP_CONFIG, ./step.toml, built-in).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Ablation: give the planners the ground-truth task instead of estimating it.
+    #[arg(long)]
+    pub gt_task: bool,
+    /// Ablation: give STEP the ground-truth current state instead of estimating it.
+    #[arg(long)]
+    pub gt_state: bool,
     /// Print the run summary as JSON.
     #[arg(long)]
     pub json: bool,
@@ -122,6 +128,8 @@ impl EvalArgs {
             model_config: self.config.clone(),
             progress: !self.quiet && !self.json,
             stop_after: None,
+            gt_task: self.gt_task,
+            gt_state: self.gt_state,
             ..EvalConfig::new(self.dataset.clone(), self.out.clone())
         }
     }

@@ -61,6 +61,10 @@ pub struct Report {
     pub tables: Vec<Table>,
     /// Plot files under `plots/`.
     pub plots: Vec<String>,
+    /// What the reader must know about the run's configuration (the ablations given
+    /// ground truth).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub notes: Vec<String>,
 }
 
 /// Where the report went.
@@ -602,7 +606,30 @@ fn build(rows: &[Row], run: &str) -> Report {
         units: rows.len(),
         tables,
         plots: plots(rows).into_iter().map(|(f, _)| f).collect(),
+        notes: Vec::new(),
     }
+}
+
+/// Notes from the run's stored configuration: the ground-truth ablations.
+fn config_notes(conn: &Connection) -> Vec<String> {
+    let stored: Option<String> = conn
+        .query_row(
+            "SELECT value FROM run_config WHERE key = 'config'",
+            [],
+            |r| r.get(0),
+        )
+        .ok();
+    let Some(cfg) = stored.and_then(|s| serde_json::from_str::<Value>(&s).ok()) else {
+        return Vec::new();
+    };
+    let mut notes = Vec::new();
+    if cfg.get("gt_task") == Some(&Value::Bool(true)) {
+        notes.push("Ablation: the planners were given the ground-truth task (--gt-task); task correctness is 100 % by construction.".to_string());
+    }
+    if cfg.get("gt_state") == Some(&Value::Bool(true)) {
+        notes.push("Ablation: STEP was given the ground-truth current state (--gt-state); current-state error is 0 by construction.".to_string());
+    }
+    notes
 }
 
 fn se(v: &[f64]) -> f64 {
@@ -714,6 +741,9 @@ pub fn to_html_with(r: &Report, storyboards: &[(String, String)]) -> String {
         html_escape(&r.run),
         r.units
     );
+    for n in &r.notes {
+        let _ = writeln!(s, "<p><strong>{}</strong></p>", html_escape(n));
+    }
     for t in &r.tables {
         let _ = writeln!(
             s,
@@ -833,6 +863,9 @@ pub fn to_markdown(r: &Report) -> String {
          *Stage fail.* counts units with a failed stage, *Errors* units whose planner run failed.\n",
         r.run, r.units
     );
+    for n in &r.notes {
+        let _ = writeln!(s, "**{n}**\n");
+    }
     for t in &r.tables {
         let _ = writeln!(s, "## {}\n", t.title);
         let _ = writeln!(s, "*{}*\n", t.caption);
@@ -872,7 +905,9 @@ pub fn build_report(run_dir: &Path) -> Result<Report, EvalError> {
         || run_dir.display().to_string(),
         |n| n.to_string_lossy().into_owned(),
     );
-    Ok(build(&rows, &name))
+    let mut report = build(&rows, &name);
+    report.notes = config_notes(&conn);
+    Ok(report)
 }
 
 /// Writes `report.md` and `report.json` into `run_dir`.

@@ -80,6 +80,10 @@ pub struct EvalConfig {
     pub progress: bool,
     /// Test hook: stop after this many units finish (simulates an interruption).
     pub stop_after: Option<usize>,
+    /// Ablation: give the planners the ground-truth task (`--gt-task`).
+    pub gt_task: bool,
+    /// Ablation: give STEP the ground-truth current state (`--gt-state`).
+    pub gt_state: bool,
 }
 
 impl EvalConfig {
@@ -99,6 +103,8 @@ impl EvalConfig {
             model_config: None,
             progress: false,
             stop_after: None,
+            gt_task: false,
+            gt_state: false,
         }
     }
 
@@ -296,6 +302,8 @@ fn fingerprint(config: &EvalConfig) -> Result<BTreeMap<String, serde_json::Value
             json!(file_hash(&ds.join(step_sim::dataset::META_FILE))?),
         ),
         ("methods".into(), json!(config.methods)),
+        ("gt_task".into(), json!(config.gt_task)),
+        ("gt_state".into(), json!(config.gt_state)),
         ("completions".into(), json!(config.completions)),
         ("models".into(), json!(config.models)),
         ("rollouts".into(), json!(config.rollouts)),
@@ -405,6 +413,8 @@ struct Ctx {
     prices: PriceTable,
     seed: u64,
     draws: u32,
+    gt_task: bool,
+    gt_state: bool,
 }
 
 /// What one unit produced.
@@ -462,6 +472,8 @@ async fn run_unit(ctx: Arc<Ctx>, unit: Unit) -> Outcome {
     let recorder = Recorder::new();
     let config = PipelineConfig {
         max_rollouts: out.unit.rollouts.max(1),
+        given_task: ctx.gt_task,
+        given_state: ctx.gt_state,
         ..PipelineConfig::default()
     };
     let planner = match out.unit.model.as_str() {
@@ -725,6 +737,8 @@ pub async fn run_eval(config: &EvalConfig) -> Result<RunSummary, EvalError> {
         prices,
         seed: config.seed,
         draws: config.draws,
+        gt_task: config.gt_task,
+        gt_state: config.gt_state,
     });
 
     let bar = if config.progress {

@@ -154,6 +154,12 @@ pub struct PipelineConfig {
     pub max_tokens: Option<u32>,
     /// The order of the queries (time only; outputs are identical).
     pub schedule: Schedule,
+    /// Ablation **\[ext\]**: take the task from the hand-over's ground truth instead of
+    /// estimating it (`step eval --gt-task`), to isolate the later stages.
+    pub given_task: bool,
+    /// Ablation **\[ext\]**: take the current state from the ground truth instead of
+    /// estimating it (`step eval --gt-state`).
+    pub given_state: bool,
 }
 
 /// The per-stage token limits used when [`PipelineConfig::max_tokens`] is None.
@@ -166,6 +172,18 @@ pub const DEFAULT_MAX_TOKENS: [(&str, u32); 7] = [
     (stage::PROPAGATION_DESCRIBE, 200),
     (stage::PROPAGATION_STATE, 600),
 ];
+
+/// The failure of a stage asked to take the ground truth from a hand-over that has none.
+fn no_ground_truth(stage_name: &str) -> StageFailure {
+    StageFailure {
+        stage: stage_name.to_string(),
+        error:
+            "the ground truth was to be given (--gt-task / --gt-state), but this hand-over has none"
+                .into(),
+        raw_output: None,
+        attempts: 0,
+    }
+}
 
 fn default_max_tokens(stage_name: &str) -> u32 {
     DEFAULT_MAX_TOKENS
@@ -188,6 +206,8 @@ impl Default for PipelineConfig {
             early_stop: true,
             max_tokens: None,
             schedule: Schedule::Concurrent,
+            given_task: false,
+            given_state: false,
         }
     }
 }
@@ -274,6 +294,13 @@ impl Pipeline {
                 .map_or("per stage (defaults)".to_string(), |t| t.to_string()),
         );
         put("tasks", self.tasks.scenario.clone());
+        // Named only when set, so results of the unablated method keep their options.
+        if c.given_task {
+            put("given_task", "ground truth".into());
+        }
+        if c.given_state && method == "step" {
+            put("given_state", "ground truth".into());
+        }
         put("example_pool", pool_digest(&self.pool));
         if method == "step" {
             put("max_rollouts", c.max_rollouts.to_string());
@@ -543,6 +570,12 @@ impl Pipeline {
         &self,
         h: &HandOver,
     ) -> Result<(Option<&Task>, Vec<StageFailure>), PlannerError> {
+        if self.config.given_task {
+            return Ok(match &h.ground_truth {
+                Some(gt) => (self.tasks.get(&gt.task).ok(), Vec::new()),
+                None => (None, vec![no_ground_truth(stage::TASK_ESTIMATION)]),
+            });
+        }
         let names = self.tasks.names();
         let examples = self
             .pool
@@ -586,6 +619,12 @@ impl Pipeline {
         &self,
         h: &HandOver,
     ) -> Result<(Option<State>, Vec<StageFailure>), PlannerError> {
+        if self.config.given_state {
+            return Ok(match &h.ground_truth {
+                Some(gt) => (Some(gt.state), Vec::new()),
+                None => (None, vec![no_ground_truth(stage::STATE_FORMAT)]),
+            });
+        }
         let examples = self.pool.for_state(self.config.state_examples);
         let mut images = BTreeMap::from([("current".to_string(), h.image_png.clone())]);
         for (i, e) in examples.iter().enumerate() {
