@@ -33,8 +33,7 @@ use futures_util::stream::FuturesOrdered;
 use serde::Serialize;
 use serde_json::json;
 use step_llm::{ChatRequest, Message, ModelRunner, Payload};
-use step_world::solver::{ArmUse, lower_bound};
-use step_world::{BlockId, State, StepAction, Task, TaskSet, outcomes, schema};
+use step_world::{BlockId, State, StepAction, Task, TaskSet, schema};
 
 use crate::describe::describe_change;
 use crate::error::{ParseError, PlannerError};
@@ -558,7 +557,9 @@ impl Pipeline {
                 (s, answer)
             }));
             hist.push(action);
-            at = guess_next(task, &s, &action);
+            // The rules' guess of the model's next state: the outcome an optimal builder
+            // of the task would pick, the same rule the simulated model follows.
+            at = crate::sim::best_outcome(task, &s, &action);
         }
         batch
     }
@@ -915,20 +916,6 @@ type Guessed = (
 struct Speculation<'a> {
     states: VecDeque<State>,
     answers: FuturesOrdered<BoxFuture<'a, Guessed>>,
-}
-
-/// The rules' guess of the model's next state: the outcome closest to the goal (lower
-/// bound on the remaining steps, then `d_T`), the first on ties.
-fn guess_next(task: &Task, state: &State, action: &StepAction) -> Option<State> {
-    outcomes(state, action)
-        .into_iter()
-        .map(|(_, s)| s)
-        .min_by_key(|s| {
-            (
-                lower_bound(s, &task.relabeled, ArmUse::Two).unwrap_or(u32::MAX),
-                task.distance(s),
-            )
-        })
 }
 
 fn texts(steps: &[StepAction]) -> Vec<String> {

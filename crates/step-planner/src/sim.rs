@@ -445,7 +445,7 @@ impl SimModel {
 }
 
 /// The outcome of `action` closest to `task`'s goal: (lower bound, `d_T`), first on ties.
-fn best_outcome(task: &Task, state: &State, action: &StepAction) -> Option<State> {
+pub(crate) fn best_outcome(task: &Task, state: &State, action: &StepAction) -> Option<State> {
     outcomes(state, action)
         .into_iter()
         .map(|(_, s)| s)

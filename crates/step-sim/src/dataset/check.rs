@@ -12,7 +12,7 @@ use std::fmt;
 use std::path::Path;
 
 use rayon::prelude::*;
-use step_world::{ArmMode, TaskSet, apply};
+use step_world::{ArmMode, State, TaskSet, apply};
 
 use super::format::{line_id, lines, parse_instance, parse_meta, read_text};
 use super::{
@@ -247,26 +247,12 @@ fn check_instance(
                 format!("actions[{i}]"),
                 format!("`{a}` is not executable from states[{i}]: {e}"),
             )),
-            Ok(next) if next.blocks != recorded.blocks => {
-                let diff: Vec<String> = next
-                    .iter()
-                    .zip(recorded.iter())
-                    .filter(|((_, x), (_, y))| x != y)
-                    .map(|((b, x), (_, y))| {
-                        format!(
-                            "block {b}: replay gives {}, recorded {}",
-                            describe(x),
-                            describe(y)
-                        )
-                    })
-                    .collect();
-                out.push(problem(
-                    id,
-                    Some(k),
-                    format!("states[{k}].blocks"),
-                    diff.join("; "),
-                ));
-            }
+            Ok(next) if next.blocks != recorded.blocks => out.push(problem(
+                id,
+                Some(k),
+                format!("states[{k}].blocks"),
+                block_diff(&next, recorded, "replay gives", "recorded"),
+            )),
             Ok(next) if next.arms != recorded.arms => out.push(problem(
                 id,
                 Some(k),
@@ -283,26 +269,12 @@ fn check_instance(
         if let Some(layout) = pose {
             match to_abstract(layout, s.arms) {
                 Ok(read) if read.blocks == s.blocks => {}
-                Ok(read) => {
-                    let diff: Vec<String> = read
-                        .iter()
-                        .zip(s.iter())
-                        .filter(|((_, x), (_, y))| x != y)
-                        .map(|((b, x), (_, y))| {
-                            format!(
-                                "block {b}: poses read {}, blocks say {}",
-                                describe(x),
-                                describe(y)
-                            )
-                        })
-                        .collect();
-                    out.push(problem(
-                        id,
-                        Some(k),
-                        format!("states[{k}].poses"),
-                        diff.join("; "),
-                    ));
-                }
+                Ok(read) => out.push(problem(
+                    id,
+                    Some(k),
+                    format!("states[{k}].poses"),
+                    block_diff(&read, s, "poses read", "blocks say"),
+                )),
                 Err(e) => out.push(problem(
                     id,
                     Some(k),
@@ -364,6 +336,22 @@ fn step_of_field(field: &str) -> Option<usize> {
         "states" | "possible_tasks" | "images" => Some(index),
         _ => None,
     }
+}
+
+/// The blocks in which `a` and `b` differ, each with both values.
+fn block_diff(a: &State, b: &State, a_says: &str, b_says: &str) -> String {
+    a.iter()
+        .zip(b.iter())
+        .filter(|((_, x), (_, y))| x != y)
+        .map(|((blk, x), (_, y))| {
+            format!(
+                "block {blk}: {a_says} {}, {b_says} {}",
+                describe(x),
+                describe(y)
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("; ")
 }
 
 fn describe(b: &step_world::BlockState) -> String {
