@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use rusqlite::{Connection, OptionalExtension, params};
 use step_planner::PlanResult;
 use step_sim::dataset::Dataset;
+use step_sim::geometry::canonical_layout;
 use step_sim::render::{RenderOptions, storyboard_png};
 use step_world::State;
 
@@ -45,7 +46,12 @@ pub fn storyboard(
         } else {
             format!("after step {i}{d}")
         };
-        match s.validate() {
+        // A state that cannot exist, or that no layout realises, cannot be drawn.
+        let drawable = s
+            .validate()
+            .map_err(|e| e.to_string())
+            .and_then(|()| canonical_layout(s).map(|_| ()).map_err(|e| e.to_string()));
+        match drawable {
             Ok(()) => {
                 states.push(*s);
                 labels.push(label);
@@ -132,4 +138,49 @@ pub fn report_storyboards(run_dir: &Path) -> Result<Vec<(String, String)>, EvalE
         out.push((format!("{STORYBOARDS_DIR}/{file}"), caption));
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use step_world::task::flat_start;
+    use step_world::{BlockId, Orientation};
+
+    fn plan(states: Vec<State>) -> PlanResult {
+        PlanResult {
+            method: "step".into(),
+            task: None,
+            state: states.first().copied(),
+            steps: Vec::new(),
+            states,
+            params: Vec::new(),
+            flags: Vec::new(),
+            d_t: Vec::new(),
+            rollouts: Vec::new(),
+            failures: Vec::new(),
+            options: Default::default(),
+            label: "test".into(),
+        }
+    }
+
+    #[test]
+    fn illegal_predicted_states_are_left_out_and_named() {
+        let good = flat_start();
+        let mut bad = flat_start();
+        // Standing on the table at a spot: no such state.
+        bad.block_mut(BlockId::ALL[2]).orientation = Orientation::Stand;
+        bad.block_mut(BlockId::ALL[2]).specific_location = step_world::SpecificLocation::Left;
+        let opts = RenderOptions {
+            width: 80,
+            height: 60,
+        };
+        let (png, skipped) = storyboard(Some(&good), &plan(vec![good, bad]), &opts).unwrap();
+        assert_eq!(&png[1..4], b"PNG");
+        assert_eq!(skipped.len(), 1);
+        assert!(
+            skipped[0].starts_with("after step 1 is not drawn"),
+            "{skipped:?}"
+        );
+        assert!(storyboard(None, &plan(vec![bad]), &opts).is_err());
+    }
 }
