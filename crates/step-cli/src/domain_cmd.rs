@@ -235,10 +235,8 @@ fn solve_cmd(tasks: &TaskSet, args: &SolveArgs) -> Result<i32> {
                 .map(|s| task.distance(s))
                 .unwrap_or(0);
             println!("{:>3}. {step}   [d_T {d}]", i + 1);
-            for (side, ap) in [("left", p.left), ("right", p.right)] {
-                if ap != step_world::ArmParams::None {
-                    println!("       {side}: {ap}");
-                }
+            for (side, ap) in p.given() {
+                println!("       {side}: {ap}");
             }
         }
     }

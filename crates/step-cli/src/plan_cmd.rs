@@ -266,10 +266,8 @@ fn print_human(
         };
         println!("  {:>2}. {step}{d}{flag}", i + 1);
         if let Some(Some(p)) = r.params.get(i) {
-            for (side, ap) in [("left", p.left), ("right", p.right)] {
-                if ap != step_world::ArmParams::None {
-                    println!("        {side}: {ap}");
-                }
+            for (side, ap) in p.given() {
+                println!("        {side}: {ap}");
             }
         }
     }

@@ -112,6 +112,14 @@ impl AssistanceParams {
         right: ArmParams::None,
     };
 
+    /// The arms that take parameters in this step, with theirs (left first).
+    pub fn given(&self) -> impl Iterator<Item = (Side, ArmParams)> + '_ {
+        Side::BOTH
+            .into_iter()
+            .map(|side| (side, self.get(side)))
+            .filter(|(_, p)| *p != ArmParams::None)
+    }
+
     /// The parameters of the arm on `side`.
     pub fn get(&self, side: Side) -> ArmParams {
         match side {
