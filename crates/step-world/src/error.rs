@@ -51,6 +51,12 @@ pub enum WorldError {
         /// The parser's message, naming the block and field.
         message: String,
     },
+    /// A compact state text that does not parse ([`crate::State::from_compact`]).
+    #[error("bad compact state: {message}")]
+    BadStateText {
+        /// What is wrong, naming the line, the block and the field.
+        message: String,
+    },
     /// A state that cannot physically exist.
     #[error("illegal state: block {block} {reason}")]
     IllegalState {

@@ -5,6 +5,11 @@
 //! The arms' modes are not part of that JSON: a block in a gripper tells that the arm holds
 //! it, but whether an arm has released a block and must still withdraw is known only from
 //! the action history ([`Arms::after`]) or from a simulator record ([`StateRecord`]).
+//!
+//! A **compact text form** **\[ext\]** carries the same blocks in about a third of the
+//! tokens, for prompts and answers where output length is time ([`State::to_compact`]):
+//! one line per block, `N: location; orientation; top_face; specific_location`, with the
+//! attribute texts of the JSON form, e.g. `2: blocks 1,3; lie on face; parallel; center`.
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -472,6 +477,85 @@ impl State {
     pub fn to_json_pretty(&self) -> String {
         serde_json::to_string_pretty(self).unwrap_or_default()
     }
+
+    /// The compact text form (see the module docs): five lines, block 1 first.
+    pub fn to_compact(&self) -> String {
+        self.iter()
+            .map(|(b, bs)| {
+                format!(
+                    "{b}: {}; {}; {}; {}",
+                    bs.location, bs.orientation, bs.top_face, bs.specific_location
+                )
+            })
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+
+    /// Parses the compact text form (blocks only; arms implied by the grippers). Each
+    /// non-blank line is `N: location; orientation; top_face; specific_location`, with an
+    /// optional `block ` before `N`, blocks in any order, each exactly once; code-fence
+    /// lines are skipped. An error names the line, the block and the field.
+    pub fn from_compact(text: &str) -> Result<State, WorldError> {
+        let bad = |line: usize, message: String| WorldError::BadStateText {
+            message: format!("line {line}: {message}"),
+        };
+        let mut blocks: [Option<BlockState>; BLOCK_COUNT] = [None; BLOCK_COUNT];
+        for (i, raw) in text.lines().enumerate() {
+            let line = i + 1;
+            let t = raw.trim();
+            if t.is_empty() || t.starts_with("```") {
+                continue;
+            }
+            let Some((head, rest)) = t.split_once(':') else {
+                return Err(bad(
+                    line,
+                    format!("`{t}` is not `N: location; orientation; top_face; specific_location`"),
+                ));
+            };
+            let head = normalise(head);
+            let id: BlockId = head
+                .strip_prefix("block ")
+                .unwrap_or(&head)
+                .parse()
+                .map_err(|e: WorldError| bad(line, e.to_string()))?;
+            let fields: Vec<&str> = rest.split(';').map(str::trim).collect();
+            let [loc, ori, top, spot] = fields.as_slice() else {
+                return Err(bad(
+                    line,
+                    format!(
+                        "block {id} has {} fields, expected 4 separated by `;` \
+                         (location; orientation; top_face; specific_location)",
+                        fields.len()
+                    ),
+                ));
+            };
+            let field = |e: WorldError| bad(line, format!("block {id}: {e}"));
+            let bs = BlockState {
+                location: loc.parse().map_err(field)?,
+                orientation: ori.parse().map_err(field)?,
+                top_face: top.parse().map_err(field)?,
+                specific_location: spot.parse().map_err(field)?,
+            };
+            if let Some(slot) = blocks.get_mut(id.index())
+                && slot.replace(bs).is_some()
+            {
+                return Err(bad(line, format!("block {id} appears twice")));
+            }
+        }
+        let mut out =
+            [BlockState::on_table(Orientation::LieOnFace, TopFace::Parallel); BLOCK_COUNT];
+        for (i, slot) in blocks.iter().enumerate() {
+            match (slot, out.get_mut(i)) {
+                (Some(bs), Some(o)) => *o = *bs,
+                _ => {
+                    return Err(WorldError::BadStateText {
+                        message: format!("block {} is missing", i + 1),
+                    });
+                }
+            }
+        }
+        Ok(State::from_blocks(out))
+    }
 }
 
 #[cfg(test)]
@@ -502,6 +586,60 @@ mod tests {
         let back: State = serde_json::from_value(j).unwrap();
         assert_eq!(back, s);
         assert!(s.validate().is_ok());
+    }
+
+    #[test]
+    fn compact_round_trip_form_and_errors() {
+        let mut s = start();
+        *s.block_mut(b(2)) = BlockState {
+            location: Location::On(Base::span(b(1), b(3)).unwrap()),
+            orientation: Orientation::LieOnFace,
+            top_face: TopFace::Parallel,
+            specific_location: SpecificLocation::Center,
+        };
+        *s.block_mut(b(4)) = BlockState::held(Side::Left);
+        let s = State::from_blocks(s.blocks);
+        let text = s.to_compact();
+        assert_eq!(
+            text.lines().nth(1),
+            Some("2: blocks 1,3; lie on face; parallel; center")
+        );
+        assert_eq!(text.lines().nth(3), Some("4: left gripper; NA; NA; NA"));
+        assert_eq!(State::from_compact(&text).unwrap(), s);
+        // fenced, reordered, `block N:` prefix, surrounding blanks
+        let mut lines: Vec<String> = text.lines().map(|l| format!("block {l}")).collect();
+        lines.reverse();
+        let fenced = format!("```\n\n{}\n```", lines.join("\n"));
+        assert_eq!(State::from_compact(&fenced).unwrap(), s);
+
+        let e = State::from_compact(
+            &text.replace("1,3; lie on face; parallel", "1,3; lie on face; sideways"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("line 2") && e.contains("block 2") && e.contains("sideways"),
+            "{e}"
+        );
+        let e =
+            State::from_compact(&text.replace("4: left gripper; NA; NA; NA", "4: table; stand"))
+                .unwrap_err()
+                .to_string();
+        assert!(e.contains("line 4") && e.contains("2 fields"), "{e}");
+        let e = State::from_compact(&text.replace("5:", "3:"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("line 5") && e.contains("block 3 appears twice"),
+            "{e}"
+        );
+        let first_four: Vec<&str> = text.lines().take(4).collect();
+        let e = State::from_compact(&first_four.join("\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("block 5 is missing"), "{e}");
+        let e = State::from_compact("1 table").unwrap_err().to_string();
+        assert!(e.contains("line 1"), "{e}");
     }
 
     #[test]

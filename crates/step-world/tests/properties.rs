@@ -133,6 +133,14 @@ proptest! {
     }
 
     #[test]
+    fn compact_and_json_forms_round_trip(s in any_state()) {
+        let blocks = State::from_blocks(s.blocks);
+        prop_assert_eq!(State::from_compact(&s.to_compact()).ok(), Some(blocks));
+        prop_assert_eq!(State::from_json(&s.to_json_pretty()).ok(), Some(blocks));
+        prop_assert!(s.to_compact().len() * 2 < s.to_json_pretty().len());
+    }
+
+    #[test]
     fn d_is_a_metric(a in any_state(), b in any_state(), c in any_state()) {
         prop_assert_eq!(distance(&a, &a), 0);
         prop_assert_eq!(distance(&a, &b), distance(&b, &a));
