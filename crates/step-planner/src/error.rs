@@ -37,6 +37,15 @@ pub enum ParseError {
         /// The raw model output.
         raw: String,
     },
+    /// The answer does not have the structure the query asked for (a fused or batched
+    /// propagation answer, an option number).
+    #[error("{message}")]
+    BadFormat {
+        /// What is wrong (names the step, the line or the expected range).
+        message: String,
+        /// The raw model output.
+        raw: String,
+    },
     /// The answer is empty where text was required.
     #[error("the answer is empty")]
     Empty {
@@ -53,6 +62,7 @@ impl ParseError {
             | Self::NoJson { raw }
             | Self::BadState { raw, .. }
             | Self::BadActions { raw, .. }
+            | Self::BadFormat { raw, .. }
             | Self::Empty { raw } => raw,
         }
     }

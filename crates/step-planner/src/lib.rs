@@ -39,7 +39,9 @@ pub mod sim;
 pub use error::{ParseError, PlannerError};
 pub use input::{Example, ExamplePool, GroundTruth, HandOver};
 pub use oracle::{ORACLE_LABEL, run_oracle};
-pub use pipeline::{DEFAULT_MAX_TOKENS, Pipeline, PipelineConfig, Schedule, stage};
+pub use pipeline::{
+    DEFAULT_MAX_TOKENS, Pipeline, PipelineConfig, Propagation, Schedule, StateText, stage,
+};
 pub use planner::{Method, Planner};
 pub use prompts::Prompts;
 pub use result::{PlanResult, RolloutTrace, StageFailure};

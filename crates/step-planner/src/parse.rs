@@ -12,8 +12,21 @@
 //!   `<left, right>`. A line may start with a list marker — `1.`, `1)`, `-`, `*` or
 //!   `Step 3:` — which is stripped; code-fence lines are skipped. Every other line must
 //!   be a step: a line that is not is an error naming it (no line is silently dropped).
+//! * **Compact state** **\[ext\]** ([`StateText::Compact`]): the lines that start with
+//!   `N:` or `block N:` (inside a code fence, or anywhere), parsed with
+//!   [`State::from_compact`]; other lines (a lead-in sentence) are ignored, as the text
+//!   around a JSON object is.
+//! * **Fused propagation** **\[ext\]**: `Change: <description>` then `Next state:` then
+//!   the state in the requested form.
+//! * **Batched propagation** **\[ext\]**: one section per predicted action, in order,
+//!   each starting with a line `Step j: <description>` and holding that step's state;
+//!   exactly as many sections as actions.
+//! * **Option choice** **\[ext\]** (rule-guided propagation): one number from 1 to the
+//!   number of options, optionally written `Option 2`, `2.` or `**2**`.
 
 use step_world::{Arms, State, StepAction, TaskSet};
+
+use crate::pipeline::StateText;
 
 use crate::error::ParseError;
 
@@ -111,6 +124,187 @@ pub fn parse_state(raw: &str, history: &[StepAction]) -> Result<State, ParseErro
         raw: raw.to_string(),
     })?;
     Ok(state.with_arms(Arms::after(history)))
+}
+
+/// The state an answer gives in the form `text`, with the arms' modes implied by
+/// `history`.
+pub fn parse_state_as(
+    raw: &str,
+    history: &[StepAction],
+    text: StateText,
+) -> Result<State, ParseError> {
+    match text {
+        StateText::Json => parse_state(raw, history),
+        StateText::Compact => {
+            let lines: Vec<&str> = raw.lines().filter(|l| is_block_line(l)).collect();
+            if lines.is_empty() {
+                return Err(ParseError::BadFormat {
+                    message: "no block lines found (expected five lines `N: location; \
+                              orientation; top_face; specific_location`)"
+                        .into(),
+                    raw: raw.to_string(),
+                });
+            }
+            let state =
+                State::from_compact(&lines.join("\n")).map_err(|e| ParseError::BadState {
+                    message: e.to_string(),
+                    raw: raw.to_string(),
+                })?;
+            Ok(state.with_arms(Arms::after(history)))
+        }
+    }
+}
+
+/// Whether a line starts like a compact block line: `N:` or `block N:` with N a digit.
+fn is_block_line(line: &str) -> bool {
+    let t = line.trim_start();
+    let t = match t.get(..6) {
+        Some(p) if p.eq_ignore_ascii_case("block ") => t[6..].trim_start(),
+        _ => t,
+    };
+    let digits = t.chars().take_while(char::is_ascii_digit).count();
+    digits > 0 && t[digits..].trim_start().starts_with(':')
+}
+
+/// Finds `label` (case-insensitive) at the start of a line, after optional emphasis or
+/// heading marks; returns the byte offsets of the line's start and of the text after
+/// the label.
+fn find_label(raw: &str, label: &str) -> Option<(usize, usize)> {
+    let mut offset = 0;
+    for line in raw.split_inclusive('\n') {
+        let t = line.trim_start_matches(['*', '#', ' ', '\t']);
+        if t.get(..label.len())
+            .is_some_and(|p| p.eq_ignore_ascii_case(label))
+        {
+            let after = offset + (line.len() - t.len()) + label.len();
+            return Some((offset, after));
+        }
+        offset += line.len();
+    }
+    None
+}
+
+/// A fused propagation answer: the change description and the next state.
+pub fn parse_fused(
+    raw: &str,
+    history: &[StepAction],
+    text: StateText,
+) -> Result<(String, State), ParseError> {
+    let bad = |message: &str| ParseError::BadFormat {
+        message: message.to_string(),
+        raw: raw.to_string(),
+    };
+    let (_, after_change) = find_label(raw, "change:")
+        .ok_or_else(|| bad("no `Change:` line (expected `Change: <description>`, then `Next state:` and the state)"))?;
+    let rest = &raw[after_change..];
+    let (state_line, after_state) = find_label(rest, "next state:")
+        .ok_or_else(|| bad("no `Next state:` line after the change description"))?;
+    let description = rest[..state_line]
+        .trim()
+        .trim_matches('*')
+        .trim()
+        .to_string();
+    if description.is_empty() {
+        return Err(bad("the change description after `Change:` is empty"));
+    }
+    let state =
+        parse_state_as(&rest[after_state..], history, text).map_err(|e| ParseError::BadState {
+            message: format!("next state: {e}"),
+            raw: raw.to_string(),
+        })?;
+    Ok((description, state))
+}
+
+/// A batched propagation answer for `actions` after `history`: one (description, state)
+/// per action, in order.
+pub fn parse_batched(
+    raw: &str,
+    history: &[StepAction],
+    actions: &[StepAction],
+    text: StateText,
+) -> Result<Vec<(String, State)>, ParseError> {
+    let bad = |message: String| ParseError::BadFormat {
+        message,
+        raw: raw.to_string(),
+    };
+    // Section starts: lines `Step j:` (after optional emphasis or heading marks).
+    let mut starts: Vec<(usize, usize, usize)> = Vec::new(); // (j, line start, text start)
+    let mut offset = 0;
+    for line in raw.split_inclusive('\n') {
+        let t = line.trim_start_matches(['*', '#', ' ', '\t']);
+        if t.get(..5).is_some_and(|p| p.eq_ignore_ascii_case("step ")) {
+            let after = &t[5..];
+            let digits = after.chars().take_while(char::is_ascii_digit).count();
+            if digits > 0
+                && let Ok(j) = after[..digits].parse::<usize>()
+            {
+                let tail = after[digits..].trim_start_matches(['*', ' ']);
+                if let Some(desc) = tail.strip_prefix(':') {
+                    let text_start = offset + line.len() - desc.len();
+                    starts.push((j, offset, text_start));
+                }
+            }
+        }
+        offset += line.len();
+    }
+    if starts.len() != actions.len() {
+        return Err(bad(format!(
+            "expected {} sections `Step 1:` … `Step {}:`, one per action, found {}",
+            actions.len(),
+            actions.len(),
+            starts.len()
+        )));
+    }
+    let mut out = Vec::with_capacity(actions.len());
+    let mut hist = history.to_vec();
+    for (i, &(j, _, text_start)) in starts.iter().enumerate() {
+        if j != i + 1 {
+            return Err(bad(format!("section {} is numbered `Step {j}:`", i + 1)));
+        }
+        let end = starts.get(i + 1).map_or(raw.len(), |&(_, s, _)| s);
+        let section = &raw[text_start..end];
+        let (first, body) = section.split_once('\n').unwrap_or((section, ""));
+        let description = first.trim().trim_matches('*').trim().to_string();
+        if description.is_empty() {
+            return Err(bad(format!("step {j}: the change description is empty")));
+        }
+        if let Some(a) = actions.get(i) {
+            hist.push(*a);
+        }
+        let state = parse_state_as(body, &hist, text).map_err(|e| ParseError::BadState {
+            message: format!("step {j}: {e}"),
+            raw: raw.to_string(),
+        })?;
+        out.push((description, state));
+    }
+    Ok(out)
+}
+
+/// The option an answer picks, 0-based, from `count` options numbered from 1.
+pub fn parse_choice(raw: &str, count: usize) -> Result<usize, ParseError> {
+    let bad = |message: String| ParseError::BadFormat {
+        message,
+        raw: raw.to_string(),
+    };
+    let t = raw.trim().trim_matches(['*', '`', '"', ' ']);
+    let t = match t.get(..6) {
+        Some(p) if p.eq_ignore_ascii_case("option") => t[6..].trim_start(),
+        _ => t,
+    };
+    let digits = t.chars().take_while(char::is_ascii_digit).count();
+    let rest = t[digits..].trim().trim_matches(['*', '`', '.', ')', ' ']);
+    if digits == 0 || !rest.is_empty() {
+        return Err(bad(format!(
+            "expected one option number from 1 to {count} and nothing else"
+        )));
+    }
+    match t[..digits].parse::<usize>() {
+        Ok(k) if (1..=count).contains(&k) => Ok(k - 1),
+        _ => Err(bad(format!(
+            "option {} does not exist (options 1 to {count})",
+            &t[..digits]
+        ))),
+    }
 }
 
 /// Strips a list marker (`1.`, `1)`, `-`, `*`, `Step 3:`) from the start of a line.
@@ -225,5 +419,110 @@ mod tests {
         let e = parse_actions("Left: Pick block 1 | Right: Idle\nthen stack them").unwrap_err();
         assert!(e.to_string().contains("line 2"), "{e}");
         assert_eq!(parse_actions("").unwrap(), vec![]);
+    }
+
+    fn two_states() -> (State, State) {
+        let a = step_world::task::flat_start();
+        let mut b = a;
+        *b.block_mut(step_world::BlockId::ALL[1]) = step_world::BlockState::on_table(
+            step_world::Orientation::Stand,
+            step_world::TopFace::Perpendicular,
+        );
+        (a, State::from_blocks(b.blocks))
+    }
+
+    #[test]
+    fn compact_states_with_or_without_fence_and_chatter() {
+        let (a, _) = two_states();
+        let c = a.to_compact();
+        for raw in [
+            c.clone(),
+            format!("Next state:\n```\n{c}\n```"),
+            format!("Sure.\n{c}\nThat is all."),
+        ] {
+            assert_eq!(
+                parse_state_as(&raw, &[], StateText::Compact)
+                    .unwrap()
+                    .blocks,
+                a.blocks,
+                "{raw}"
+            );
+        }
+        let e = parse_state_as("no state here", &[], StateText::Compact).unwrap_err();
+        assert!(matches!(e, ParseError::BadFormat { .. }), "{e}");
+        let e =
+            parse_state_as(&c.replace("5: ", "5: floor; "), &[], StateText::Compact).unwrap_err();
+        assert!(e.to_string().contains("line 5"), "{e}");
+        // the JSON form goes through the JSON parser
+        let j = a.to_json_pretty();
+        assert_eq!(
+            parse_state_as(&j, &[], StateText::Json).unwrap().blocks,
+            a.blocks
+        );
+    }
+
+    #[test]
+    fn fused_answers_need_both_parts() {
+        let (_, b) = two_states();
+        for text in [StateText::Json, StateText::Compact] {
+            let raw = format!(
+                "**Change:** block 2 now stands.\nNext state:\n```\n{}\n```",
+                text.render(&b)
+            );
+            let (d, s) = parse_fused(&raw, &[], text).unwrap();
+            assert_eq!(d, "block 2 now stands.");
+            assert_eq!(s.blocks, b.blocks);
+        }
+        let e = parse_fused("block 2 stands", &[], StateText::Json).unwrap_err();
+        assert!(e.to_string().contains("Change:"), "{e}");
+        let e = parse_fused("Change: it stands", &[], StateText::Json).unwrap_err();
+        assert!(e.to_string().contains("Next state:"), "{e}");
+        let e = parse_fused("Change:\nNext state:\n{}", &[], StateText::Json).unwrap_err();
+        assert!(e.to_string().contains("empty"), "{e}");
+    }
+
+    #[test]
+    fn batched_answers_have_one_section_per_action_in_order() {
+        let (a, b) = two_states();
+        let acts: Vec<StepAction> = [
+            "Left: Pick block 2 | Right: Idle",
+            "Left: Stand block 2 | Right: Idle",
+        ]
+        .iter()
+        .map(|t| t.parse().unwrap())
+        .collect();
+        let raw = format!(
+            "Step 1: block 2 is picked.\n{}\nStep 2: block 2 stands.\n{}",
+            a.to_compact(),
+            b.to_compact()
+        );
+        let out = parse_batched(&raw, &[], &acts, StateText::Compact).unwrap();
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[0].0, "block 2 is picked.");
+        assert_eq!(out[1].1.blocks, b.blocks);
+        // the arms follow the history up to each step
+        assert_eq!(out[0].1.arms, Arms::after(&acts[..1]));
+        let e = parse_batched(&raw, &[], &acts[..1], StateText::Compact).unwrap_err();
+        assert!(e.to_string().contains("expected 1 sections"), "{e}");
+        let swapped = raw.replace("Step 1:", "Step 9:");
+        let e = parse_batched(&swapped, &[], &acts, StateText::Compact).unwrap_err();
+        assert!(e.to_string().contains("Step 9"), "{e}");
+        let broken = raw.replace("2: table; stand", "2: table");
+        let e = parse_batched(&broken, &[], &acts, StateText::Compact).unwrap_err();
+        assert!(e.to_string().starts_with("step 2:"), "{e}");
+    }
+
+    #[test]
+    fn choices_are_one_number_in_range() {
+        for (raw, want) in [("2", 1), (" Option 3.", 2), ("**1**", 0), ("option 2)", 1)] {
+            assert_eq!(parse_choice(raw, 3).unwrap(), want, "{raw}");
+        }
+        for raw in ["4", "0", "two", "2 or 3", ""] {
+            let e = parse_choice(raw, 3).unwrap_err();
+            assert!(
+                matches!(e, ParseError::BadFormat { .. }) && e.raw() == raw,
+                "{raw}"
+            );
+        }
     }
 }

@@ -33,12 +33,15 @@ use futures_util::stream::FuturesOrdered;
 use serde::Serialize;
 use serde_json::json;
 use step_llm::{ChatRequest, Message, ModelRunner, Payload};
-use step_world::{BlockId, State, StepAction, Task, TaskSet, schema};
+use step_world::rules::explain;
+use step_world::{BlockId, State, StepAction, Task, TaskSet, outcomes, schema};
 
 use crate::describe::describe_change;
 use crate::error::{ParseError, PlannerError};
 use crate::input::{Example, ExamplePool, HandOver};
-use crate::parse::{parse_actions, parse_state, parse_task, parse_text};
+use crate::parse::{
+    parse_actions, parse_batched, parse_choice, parse_fused, parse_state_as, parse_task, parse_text,
+};
 use crate::prompts::Prompts;
 use crate::result::{PlanResult, RolloutTrace, StageFailure};
 use crate::rollout::{keep_until_first_min, params_between};
@@ -60,6 +63,115 @@ pub mod stage {
     pub const PROPAGATION_DESCRIBE: &str = "propagation_describe";
     /// State propagation (b): the next JSON state.
     pub const PROPAGATION_STATE: &str = "propagation_state";
+    /// Fused propagation **\[ext\]**: the change and the next state in one answer.
+    pub const PROPAGATION_FUSED: &str = "propagation_fused";
+    /// Batched propagation **\[ext\]**: every predicted action's change and state.
+    pub const PROPAGATION_BATCHED: &str = "propagation_batched";
+    /// Rule-guided propagation **\[ext\]**: one of the rules' outcomes, by number.
+    pub const PROPAGATION_CHOICE: &str = "propagation_choice";
+}
+
+/// How the state after each predicted action is asked for. Every mode but the paper's
+/// [`Self::TwoStep`] changes the queries, hence the outputs, and is named in
+/// [`PlanResult::options`]; all of them are off by default.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Propagation {
+    /// The paper's two queries per action: the change in words, then the next state
+    /// given that description.
+    #[default]
+    TwoStep,
+    /// **\[ext\]** One query per action whose answer holds both the change in words and
+    /// the next state: half the round trips of [`Self::TwoStep`], the same information
+    /// in the answer, but the model writes the state without having been shown its own
+    /// description as a separate prompt.
+    Fused,
+    /// **\[ext\]** One query per rollout: every predicted action's change and state in
+    /// one answer, each step starting from the previous one's state. One round trip per
+    /// rollout; no early stop (everything is generated at once) and no re-ask of a
+    /// single step: a malformed answer re-asks the whole batch, and a failed batch keeps
+    /// no state of that rollout.
+    Batched,
+    /// **\[ext\]** The world rules list the states the action can reach
+    /// ([`step_world::outcomes`]); the model only picks one by number (a few output
+    /// tokens instead of a whole state). An action with one outcome needs no call at all;
+    /// an action the rules reject is flagged at once, without a call (its state is
+    /// left unchanged, so its assistance parameters are missing and it is flagged if it
+    /// is kept). Every predicted state is therefore legal under the rules, which the
+    /// paper's free-form propagation does not guarantee.
+    RuleGuided,
+}
+
+impl std::fmt::Display for Propagation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Propagation::TwoStep => "two-step",
+            Propagation::Fused => "fused",
+            Propagation::Batched => "batched",
+            Propagation::RuleGuided => "rule-guided",
+        })
+    }
+}
+
+impl std::str::FromStr for Propagation {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim().to_ascii_lowercase().replace('_', "-").as_str() {
+            "two-step" => Ok(Propagation::TwoStep),
+            "fused" => Ok(Propagation::Fused),
+            "batched" => Ok(Propagation::Batched),
+            "rule-guided" => Ok(Propagation::RuleGuided),
+            other => Err(format!(
+                "unknown propagation `{other}` (expected two-step, fused, batched or rule-guided)"
+            )),
+        }
+    }
+}
+
+/// How states are written in prompts and asked for in answers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StateText {
+    /// The paper's pretty-printed JSON object; answers are requested with the strict
+    /// JSON schema where the endpoint supports it.
+    #[default]
+    Json,
+    /// **\[ext\]** [`State::to_compact`]: one line per block, about a third of the
+    /// tokens of the pretty JSON. Answers are plain text (no JSON schema), so an
+    /// endpoint's structured-output guarantee is given up for the shorter answer.
+    Compact,
+}
+
+impl std::fmt::Display for StateText {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            StateText::Json => "json",
+            StateText::Compact => "compact",
+        })
+    }
+}
+
+impl std::str::FromStr for StateText {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "json" => Ok(StateText::Json),
+            "compact" => Ok(StateText::Compact),
+            other => Err(format!(
+                "unknown state text `{other}` (expected json or compact)"
+            )),
+        }
+    }
+}
+
+impl StateText {
+    /// `state` written in this form.
+    pub fn render(self, state: &State) -> String {
+        match self {
+            StateText::Json => state.to_json_pretty(),
+            StateText::Compact => state.to_compact(),
+        }
+    }
 }
 
 /// The order in which STEP's independent queries are sent. It never changes a
@@ -159,10 +271,15 @@ pub struct PipelineConfig {
     /// Ablation **\[ext\]**: take the current state from the ground truth instead of
     /// estimating it (`step eval --gt-state`).
     pub given_state: bool,
+    /// How each predicted action's next state is asked for (default: the paper's
+    /// two-step propagation).
+    pub propagation: Propagation,
+    /// How states are written in prompts and answers (default: the paper's JSON).
+    pub state_text: StateText,
 }
 
 /// The per-stage token limits used when [`PipelineConfig::max_tokens`] is None.
-pub const DEFAULT_MAX_TOKENS: [(&str, u32); 7] = [
+pub const DEFAULT_MAX_TOKENS: [(&str, u32); 10] = [
     (stage::TASK_ESTIMATION, 20),
     (stage::BLOCK_REGIONS, 200),
     (stage::BLOCK_QUESTION, 120),
@@ -170,6 +287,9 @@ pub const DEFAULT_MAX_TOKENS: [(&str, u32); 7] = [
     (stage::ACTION_PREDICTION, 800),
     (stage::PROPAGATION_DESCRIBE, 200),
     (stage::PROPAGATION_STATE, 600),
+    (stage::PROPAGATION_FUSED, 800),
+    (stage::PROPAGATION_BATCHED, 8000),
+    (stage::PROPAGATION_CHOICE, 10),
 ];
 
 /// The failure of a stage asked to take the ground truth from a hand-over that has none.
@@ -207,6 +327,8 @@ impl Default for PipelineConfig {
             schedule: Schedule::Concurrent,
             given_task: false,
             given_state: false,
+            propagation: Propagation::TwoStep,
+            state_text: StateText::Json,
         }
     }
 }
@@ -306,6 +428,13 @@ impl Pipeline {
             put("state_examples", c.state_examples.to_string());
             put("propagation_examples", c.propagation_examples.to_string());
             put("early_stop", c.early_stop.to_string());
+            // Named only when not the paper's, like the ablations above.
+            if c.propagation != Propagation::TwoStep {
+                put("propagation", c.propagation.to_string());
+            }
+            if c.state_text != StateText::Json {
+                put("state_text", c.state_text.to_string());
+            }
         }
         o
     }
@@ -432,13 +561,38 @@ impl Pipeline {
                 d_t: vec![task.distance(&current)],
                 kept: 0,
                 stopped_early: false,
+                rejected: Vec::new(),
             };
             let mut prop_history = history.clone();
             let mut failed = false;
+            if self.config.propagation == Propagation::Batched {
+                match self
+                    .propagate_batched(h, task, &history, &current, &predicted)
+                    .await?
+                {
+                    Ok(list) => {
+                        for p in list {
+                            trace.descriptions.push(p.description);
+                            trace.d_t.push(task.distance(&p.state));
+                            trace.states.push(p.state);
+                        }
+                    }
+                    Err(fail) => {
+                        out.failures.push(fail);
+                        failed = true;
+                    }
+                }
+            }
+            // Batched: nothing left to propagate one by one.
+            let one_by_one: &[StepAction] = if self.config.propagation == Propagation::Batched {
+                &[]
+            } else {
+                &predicted
+            };
             // Speculative schedule: the guessed propagations in flight, in action order,
             // and the action index of the next one.
             let mut guessed: Option<(usize, Speculation<'_>)> = None;
-            for (j, action) in predicted.iter().enumerate() {
+            for (j, action) in one_by_one.iter().enumerate() {
                 if self.config.early_stop && trace.d_t.last() == Some(&0) {
                     trace.stopped_early = j < predicted.len();
                     break;
@@ -481,10 +635,13 @@ impl Pipeline {
                         .await
                 };
                 match answer? {
-                    Ok((description, next)) => {
-                        trace.descriptions.push(description);
-                        trace.d_t.push(task.distance(&next));
-                        trace.states.push(next);
+                    Ok(p) => {
+                        if p.rejected {
+                            trace.rejected.push(j);
+                        }
+                        trace.descriptions.push(p.description);
+                        trace.d_t.push(task.distance(&p.state));
+                        trace.states.push(p.state);
                         prop_history.push(*action);
                     }
                     Err(fail) => {
@@ -631,9 +788,11 @@ impl Pipeline {
         for (i, e) in examples.iter().enumerate() {
             images.insert(format!("example_{i}"), e.image_png.clone());
         }
+        let text = self.config.state_text;
         let ctx = json!({
+            "compact": text == StateText::Compact,
             "examples": examples.iter()
-                .map(|e| json!({"state_json": e.current_state().map(State::to_json_pretty)}))
+                .map(|e| json!({"state_text": e.current_state().map(|s| text.render(s))}))
                 .collect::<Vec<_>>(),
         });
         let message = self.prompts.render("block_regions.j2", &ctx, &images)?;
@@ -694,6 +853,7 @@ impl Pipeline {
             return Ok((None, failures));
         }
         let ctx = json!({
+            "compact": text == StateText::Compact,
             "regions": regions,
             "blocks": descriptions.iter().enumerate()
                 .map(|(i, d)| json!({"block": i + 1, "description": d}))
@@ -703,7 +863,7 @@ impl Pipeline {
             .prompts
             .render("state_format.j2", &ctx, &BTreeMap::new())?;
         let history = h.actions.clone();
-        let parse = move |raw: &str| parse_state(raw, &history);
+        let parse = move |raw: &str| parse_state_as(raw, &history, text);
         let state = self
             .ask(Ask {
                 stage: stage::STATE_FORMAT,
@@ -711,8 +871,9 @@ impl Pipeline {
                 payload: SimPayload::StateFormat {
                     descriptions,
                     truth: h.ground_truth.clone(),
+                    text,
                 },
-                schema: true,
+                schema: text == StateText::Json,
                 parse: &parse,
             })
             .await;
@@ -765,7 +926,8 @@ impl Pipeline {
             .await)
     }
 
-    /// One propagation step: the change in words, then the next state.
+    /// One propagation step in the configured [`Propagation`] mode (not
+    /// [`Propagation::Batched`], which [`Self::propagate_batched`] serves).
     async fn propagate(
         &self,
         h: &HandOver,
@@ -773,20 +935,55 @@ impl Pipeline {
         history: &[StepAction],
         state: &State,
         action: &StepAction,
-    ) -> Result<Result<(String, State), StageFailure>, PlannerError> {
+    ) -> Result<Result<Propagated, StageFailure>, PlannerError> {
+        match self.config.propagation {
+            Propagation::TwoStep | Propagation::Batched => {
+                self.propagate_two_step(h, task, history, state, action)
+                    .await
+            }
+            Propagation::Fused => self.propagate_fused(h, task, history, state, action).await,
+            Propagation::RuleGuided => {
+                self.propagate_by_rules(h, task, history, state, action)
+                    .await
+            }
+        }
+    }
+
+    /// The context shared by the propagation prompts.
+    fn propagation_ctx(
+        &self,
+        task: &Task,
+        history: &[StepAction],
+        state: &State,
+    ) -> serde_json::Value {
+        let text = self.config.state_text;
         let examples: Vec<serde_json::Value> = self
             .pool
             .for_task(&task.name, self.config.propagation_examples)
             .iter()
-            .filter_map(|e| transition_example(e))
+            .filter_map(|e| transition_example(e, text))
             .collect();
-        let mut ctx = json!({
+        json!({
             "task": task.name,
+            "compact": text == StateText::Compact,
             "examples": examples,
             "history": texts(history),
-            "state_json": state.to_json_pretty(),
-            "action": action.to_string(),
-        });
+            "state_text": text.render(state),
+        })
+    }
+
+    /// The paper's propagation: the change in words, then the next state.
+    async fn propagate_two_step(
+        &self,
+        h: &HandOver,
+        task: &Task,
+        history: &[StepAction],
+        state: &State,
+        action: &StepAction,
+    ) -> Result<Result<Propagated, StageFailure>, PlannerError> {
+        let text = self.config.state_text;
+        let mut ctx = self.propagation_ctx(task, history, state);
+        ctx["action"] = json!(action.to_string());
         let message = self
             .prompts
             .render("propagation_describe.j2", &ctx, &BTreeMap::new())?;
@@ -800,6 +997,7 @@ impl Pipeline {
                     action: *action,
                     description: None,
                     truth: h.ground_truth.clone(),
+                    text,
                 },
                 schema: false,
                 parse: &parse_text,
@@ -815,7 +1013,7 @@ impl Pipeline {
             .render("propagation_state.j2", &ctx, &BTreeMap::new())?;
         let mut after: Vec<StepAction> = history.to_vec();
         after.push(*action);
-        let parse = move |raw: &str| parse_state(raw, &after);
+        let parse = move |raw: &str| parse_state_as(raw, &after, text);
         let next = self
             .ask(Ask {
                 stage: stage::PROPAGATION_STATE,
@@ -826,12 +1024,181 @@ impl Pipeline {
                     action: *action,
                     description: Some(description.clone()),
                     truth: h.ground_truth.clone(),
+                    text,
                 },
-                schema: true,
+                schema: text == StateText::Json,
                 parse: &parse,
             })
             .await;
-        Ok(next.map(|s| (description, s)))
+        Ok(next.map(|state| Propagated {
+            description,
+            state,
+            rejected: false,
+        }))
+    }
+
+    /// Fused propagation: the change and the next state in one answer.
+    async fn propagate_fused(
+        &self,
+        h: &HandOver,
+        task: &Task,
+        history: &[StepAction],
+        state: &State,
+        action: &StepAction,
+    ) -> Result<Result<Propagated, StageFailure>, PlannerError> {
+        let text = self.config.state_text;
+        let mut ctx = self.propagation_ctx(task, history, state);
+        ctx["action"] = json!(action.to_string());
+        let message = self
+            .prompts
+            .render("propagation_fused.j2", &ctx, &BTreeMap::new())?;
+        let mut after: Vec<StepAction> = history.to_vec();
+        after.push(*action);
+        let parse = move |raw: &str| parse_fused(raw, &after, text);
+        let answer = self
+            .ask(Ask {
+                stage: stage::PROPAGATION_FUSED,
+                message,
+                payload: SimPayload::PropagationFused {
+                    history: history.to_vec(),
+                    state: *state,
+                    action: *action,
+                    truth: h.ground_truth.clone(),
+                    text,
+                },
+                // The answer is text around a state: no JSON schema.
+                schema: false,
+                parse: &parse,
+            })
+            .await;
+        Ok(answer.map(|(description, state)| Propagated {
+            description,
+            state,
+            rejected: false,
+        }))
+    }
+
+    /// Rule-guided propagation: the rules' outcomes of `action`; none → rejected without
+    /// a call, one → taken without a call, several → the model picks one by number.
+    async fn propagate_by_rules(
+        &self,
+        h: &HandOver,
+        task: &Task,
+        history: &[StepAction],
+        state: &State,
+        action: &StepAction,
+    ) -> Result<Result<Propagated, StageFailure>, PlannerError> {
+        let mut options: Vec<State> = Vec::new();
+        for (_, next) in outcomes(state, action) {
+            if !options.iter().any(|o| o.blocks == next.blocks) {
+                options.push(next);
+            }
+        }
+        let chosen = match options.as_slice() {
+            [] => {
+                let why = explain(state, action)
+                    .map_or_else(|| "no outcome".to_string(), |v| v.to_string());
+                return Ok(Ok(Propagated {
+                    description: format!("rejected by the world rules: {why}"),
+                    state: *state,
+                    rejected: true,
+                }));
+            }
+            [only] => *only,
+            _ => {
+                let mut ctx = self.propagation_ctx(task, history, state);
+                ctx["action"] = json!(action.to_string());
+                ctx["options"] = json!(
+                    options
+                        .iter()
+                        .map(|o| json!({
+                            "description": describe_change(state, o),
+                            "changed": changed_lines(state, o),
+                        }))
+                        .collect::<Vec<_>>()
+                );
+                let message =
+                    self.prompts
+                        .render("propagation_choice.j2", &ctx, &BTreeMap::new())?;
+                let count = options.len();
+                let parse = move |raw: &str| parse_choice(raw, count);
+                let answer = self
+                    .ask(Ask {
+                        stage: stage::PROPAGATION_CHOICE,
+                        message,
+                        payload: SimPayload::PropagationChoice {
+                            history: history.to_vec(),
+                            state: *state,
+                            action: *action,
+                            options: options.clone(),
+                            truth: h.ground_truth.clone(),
+                        },
+                        schema: false,
+                        parse: &parse,
+                    })
+                    .await;
+                match answer {
+                    Ok(i) => options.get(i).copied().unwrap_or(*state),
+                    Err(f) => return Ok(Err(f)),
+                }
+            }
+        };
+        Ok(Ok(Propagated {
+            description: describe_change(state, &chosen),
+            state: chosen,
+            rejected: false,
+        }))
+    }
+
+    /// Batched propagation: every action of `actions` from `state` in one answer.
+    async fn propagate_batched(
+        &self,
+        h: &HandOver,
+        task: &Task,
+        history: &[StepAction],
+        state: &State,
+        actions: &[StepAction],
+    ) -> Result<Result<Vec<Propagated>, StageFailure>, PlannerError> {
+        let text = self.config.state_text;
+        let mut ctx = self.propagation_ctx(task, history, state);
+        ctx["actions"] = json!(texts(actions));
+        ctx["examples"] = json!(
+            self.pool
+                .for_task(&task.name, self.config.propagation_examples)
+                .iter()
+                .filter_map(|e| batch_example(e, text, BATCH_EXAMPLE_STEPS))
+                .collect::<Vec<_>>()
+        );
+        let message = self
+            .prompts
+            .render("propagation_batched.j2", &ctx, &BTreeMap::new())?;
+        let hist = history.to_vec();
+        let acts = actions.to_vec();
+        let parse = move |raw: &str| parse_batched(raw, &hist, &acts, text);
+        let answer = self
+            .ask(Ask {
+                stage: stage::PROPAGATION_BATCHED,
+                message,
+                payload: SimPayload::PropagationBatched {
+                    history: history.to_vec(),
+                    state: *state,
+                    actions: actions.to_vec(),
+                    truth: h.ground_truth.clone(),
+                    text,
+                },
+                schema: false,
+                parse: &parse,
+            })
+            .await;
+        Ok(answer.map(|list| {
+            list.into_iter()
+                .map(|(description, state)| Propagated {
+                    description,
+                    state,
+                    rejected: false,
+                })
+                .collect()
+        }))
     }
 
     /// One query with re-asks. The rejected answer and the validation error are appended
@@ -904,11 +1271,24 @@ fn check_png(png: &[u8]) -> Result<(), PlannerError> {
     }
 }
 
+/// One propagated action: the change in words and the next state.
+#[derive(Debug, Clone)]
+struct Propagated {
+    description: String,
+    state: State,
+    /// Rule-guided propagation: the rules reject the action (no call was made; the
+    /// state is unchanged).
+    rejected: bool,
+}
+
 /// A speculative propagation: the state it was asked about, and the answer.
 type Guessed = (
     State,
-    Result<Result<(String, State), StageFailure>, PlannerError>,
+    Result<Result<Propagated, StageFailure>, PlannerError>,
 );
+
+/// Transitions per batched-propagation example.
+const BATCH_EXAMPLE_STEPS: usize = 3;
 
 /// Speculative propagations in flight, yielding in action order, with the states they
 /// were asked about (not yet consumed). Dropping it cancels the calls still running:
@@ -922,15 +1302,52 @@ fn texts(steps: &[StepAction]) -> Vec<String> {
     steps.iter().map(ToString::to_string).collect()
 }
 
-fn transition_example(e: &Example) -> Option<serde_json::Value> {
+fn transition_example(e: &Example, text: StateText) -> Option<serde_json::Value> {
     let (history, before, action, after) = e.first_transition()?;
     Some(json!({
         "history": texts(&history),
-        "state_json": before.to_json_pretty(),
+        "state_text": text.render(&before),
         "action": action.to_string(),
         "description": describe_change(&before, &after),
-        "next_json": after.to_json_pretty(),
+        "next_text": text.render(&after),
     }))
+}
+
+/// A batched-propagation example: the first `steps` future transitions of `e`.
+fn batch_example(e: &Example, text: StateText, steps: usize) -> Option<serde_json::Value> {
+    let k = e.actions.len();
+    let before = e.states.get(k)?;
+    let mut list = Vec::new();
+    for (i, action) in e.remaining.iter().take(steps).enumerate() {
+        let (Some(from), Some(to)) = (e.states.get(k + i), e.states.get(k + i + 1)) else {
+            break;
+        };
+        list.push(json!({
+            "action": action.to_string(),
+            "description": describe_change(from, to),
+            "next_text": text.render(to),
+        }));
+    }
+    if list.is_empty() {
+        return None;
+    }
+    Some(json!({
+        "history": texts(&e.actions),
+        "state_text": text.render(before),
+        "steps": list,
+    }))
+}
+
+/// The compact lines of the blocks `to` changes from `from`.
+fn changed_lines(from: &State, to: &State) -> String {
+    let all = to.to_compact();
+    let before = from.to_compact();
+    all.lines()
+        .zip(before.lines())
+        .filter(|(a, b)| a != b)
+        .map(|(a, _)| a)
+        .collect::<Vec<_>>()
+        .join("; ")
 }
 
 fn pool_digest(pool: &ExamplePool) -> String {

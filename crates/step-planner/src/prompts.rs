@@ -18,7 +18,7 @@ use step_llm::{Message, Part, Role};
 use crate::error::PlannerError;
 
 /// The template files, by name.
-pub const TEMPLATE_NAMES: [&str; 8] = [
+pub const TEMPLATE_NAMES: [&str; 11] = [
     "workstation.j2",
     "task_estimation.j2",
     "block_regions.j2",
@@ -27,9 +27,12 @@ pub const TEMPLATE_NAMES: [&str; 8] = [
     "action_prediction.j2",
     "propagation_describe.j2",
     "propagation_state.j2",
+    "propagation_fused.j2",
+    "propagation_batched.j2",
+    "propagation_choice.j2",
 ];
 
-const BUILTIN: [(&str, &str); 8] = [
+const BUILTIN: [(&str, &str); 11] = [
     (
         "workstation.j2",
         include_str!("../../../scenarios/blocks/prompts/workstation.j2"),
@@ -61,6 +64,18 @@ const BUILTIN: [(&str, &str); 8] = [
     (
         "propagation_state.j2",
         include_str!("../../../scenarios/blocks/prompts/propagation_state.j2"),
+    ),
+    (
+        "propagation_fused.j2",
+        include_str!("../../../scenarios/blocks/prompts/propagation_fused.j2"),
+    ),
+    (
+        "propagation_batched.j2",
+        include_str!("../../../scenarios/blocks/prompts/propagation_batched.j2"),
+    ),
+    (
+        "propagation_choice.j2",
+        include_str!("../../../scenarios/blocks/prompts/propagation_choice.j2"),
     ),
 ];
 

@@ -23,6 +23,10 @@ pub struct RolloutTrace {
     pub kept: usize,
     /// Whether propagation stopped at a state with `d_T = 0` before the last action.
     pub stopped_early: bool,
+    /// Rule-guided propagation **\[ext\]**: indices into `predicted` of the actions the
+    /// world rules reject (flagged without a model call; the state stays unchanged).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rejected: Vec<usize>,
 }
 
 /// A stage whose answer was rejected (after the re-asks) or whose call failed. Recorded

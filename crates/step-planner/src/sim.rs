@@ -33,7 +33,7 @@ use step_world::{
 
 use crate::describe::{block_lines, describe_change};
 use crate::input::GroundTruth;
-use crate::pipeline::stage;
+use crate::pipeline::{StateText, stage};
 
 /// The pseudo-endpoint of the simulated model.
 pub const SIM_ENDPOINT: &str = "local:sim";
@@ -68,6 +68,8 @@ pub enum SimPayload {
         descriptions: Vec<String>,
         /// The instance's ground truth.
         truth: Option<Arc<GroundTruth>>,
+        /// The form the state is asked in.
+        text: StateText,
     },
     /// Action prediction.
     ActionPrediction {
@@ -93,6 +95,48 @@ pub enum SimPayload {
         description: Option<String>,
         /// The instance's ground truth.
         truth: Option<Arc<GroundTruth>>,
+        /// The form the state is asked in.
+        text: StateText,
+    },
+    /// Fused propagation **\[ext\]**: the change and the next state in one answer.
+    PropagationFused {
+        /// `A_1 .. A_{j-1}`.
+        history: Vec<StepAction>,
+        /// `S_{j-1}` (predicted).
+        state: State,
+        /// `A_j`.
+        action: StepAction,
+        /// The instance's ground truth.
+        truth: Option<Arc<GroundTruth>>,
+        /// The form the state is asked in.
+        text: StateText,
+    },
+    /// Batched propagation **\[ext\]**: every predicted action's change and state in one
+    /// answer.
+    PropagationBatched {
+        /// `A_1 .. A_l` before the first of `actions`.
+        history: Vec<StepAction>,
+        /// The state before the first of `actions`.
+        state: State,
+        /// The actions to propagate, in order.
+        actions: Vec<StepAction>,
+        /// The instance's ground truth.
+        truth: Option<Arc<GroundTruth>>,
+        /// The form the states are asked in.
+        text: StateText,
+    },
+    /// Rule-guided propagation **\[ext\]**: which of the rules' outcomes the action has.
+    PropagationChoice {
+        /// `A_1 .. A_{j-1}`.
+        history: Vec<StepAction>,
+        /// `S_{j-1}` (predicted).
+        state: State,
+        /// `A_j`.
+        action: StepAction,
+        /// The outcomes offered, in option order.
+        options: Vec<State>,
+        /// The instance's ground truth.
+        truth: Option<Arc<GroundTruth>>,
     },
 }
 
@@ -104,7 +148,10 @@ impl SimPayload {
             | Self::BlockQuestion { truth, .. }
             | Self::StateFormat { truth, .. }
             | Self::ActionPrediction { truth, .. }
-            | Self::Propagation { truth, .. } => truth.as_deref(),
+            | Self::Propagation { truth, .. }
+            | Self::PropagationFused { truth, .. }
+            | Self::PropagationBatched { truth, .. }
+            | Self::PropagationChoice { truth, .. } => truth.as_deref(),
         }
     }
 }
@@ -293,6 +340,34 @@ impl SimModel {
                 perturb(&mut bs, pr.attribute_error, d);
                 block_lines(&bs)
             }
+            SimPayload::StateFormat {
+                descriptions,
+                text: StateText::Compact,
+                ..
+            } => {
+                let field = |d: &str, k: &str| -> String {
+                    d.lines()
+                        .filter_map(|l| l.split_once(':'))
+                        .find(|(key, _)| key.trim().eq_ignore_ascii_case(k))
+                        .map(|(_, v)| v.trim().to_string())
+                        .unwrap_or_else(|| "NA".to_string())
+                };
+                let lines: Vec<String> = descriptions
+                    .iter()
+                    .enumerate()
+                    .map(|(i, d)| {
+                        format!(
+                            "{}: {}; {}; {}; {}",
+                            i + 1,
+                            field(d, "location"),
+                            field(d, "orientation"),
+                            field(d, "top_face"),
+                            field(d, "specific_location")
+                        )
+                    })
+                    .collect();
+                format!("```\n{}\n```", lines.join("\n"))
+            }
             SimPayload::StateFormat { descriptions, .. } => {
                 let mut obj = serde_json::Map::new();
                 for (i, d) in descriptions.iter().enumerate() {
@@ -362,36 +437,120 @@ impl SimModel {
             SimPayload::Propagation {
                 state,
                 action,
-                description,
+                description: None,
+                ..
+            } => self.change(truth, state, action).0,
+            SimPayload::Propagation {
+                state,
+                action,
+                description: Some(_),
+                text,
                 ..
             } => {
-                let next = self.rule_outcome(truth, state, action);
-                match (description, next) {
-                    (None, Some(n)) => describe_change(state, &n),
-                    (None, None) => {
-                        format!("`{action}` cannot be executed in this state; nothing changes.")
-                    }
-                    (Some(_), n) => {
-                        let mut n = n.unwrap_or(*state);
-                        if let Some(rng) = d.error(pr.drift) {
-                            let moved: Vec<BlockId> = BlockId::ALL
-                                .into_iter()
-                                .filter(|b| n.block(*b) != state.block(*b))
-                                .collect();
-                            let pool = if moved.is_empty() {
-                                BlockId::ALL.to_vec()
-                            } else {
-                                moved
-                            };
-                            if let Some(&b) = pool.get(rng.random_range(0..pool.len())) {
-                                drift_block(n.block_mut(b), rng);
-                            }
-                        }
-                        format!("```json\n{}\n```", n.to_json_pretty())
-                    }
+                let next = self.drifted(truth, state, action, d);
+                state_answer(&next, *text)
+            }
+            SimPayload::PropagationFused {
+                state,
+                action,
+                text,
+                ..
+            } => {
+                let (change, _) = self.change(truth, state, action);
+                let next = self.drifted(truth, state, action, d);
+                format!(
+                    "Change: {change}\nNext state:\n{}",
+                    state_answer(&next, *text)
+                )
+            }
+            SimPayload::PropagationBatched {
+                state,
+                actions,
+                text,
+                ..
+            } => {
+                // Each step starts from the model's own previous answer, as in the chain
+                // of single propagations.
+                let mut at = *state;
+                let mut sections = Vec::new();
+                for (j, action) in actions.iter().enumerate() {
+                    let (change, _) = self.change(truth, &at, action);
+                    let next = self.drifted(truth, &at, action, d);
+                    sections.push(format!(
+                        "Step {}: {change}\n{}",
+                        j + 1,
+                        state_answer(&next, *text)
+                    ));
+                    at = next;
                 }
+                sections.join("\n")
+            }
+            SimPayload::PropagationChoice {
+                state,
+                action,
+                options,
+                ..
+            } => {
+                let right = self
+                    .rule_outcome(truth, state, action)
+                    .and_then(|n| options.iter().position(|o| o.blocks == n.blocks))
+                    .unwrap_or(0);
+                let mut pick = right;
+                if options.len() > 1
+                    && let Some(rng) = d.error(pr.drift)
+                {
+                    // A wrong pick is another legal outcome.
+                    let k = rng.random_range(0..options.len() - 1);
+                    pick = if k >= right { k + 1 } else { k };
+                }
+                (pick + 1).to_string()
             }
         }
+    }
+
+    /// The change `action` makes by the rules, in words, and the state it leads to (None
+    /// if the action is not executable).
+    fn change(
+        &self,
+        truth: &GroundTruth,
+        state: &State,
+        action: &StepAction,
+    ) -> (String, Option<State>) {
+        match self.rule_outcome(truth, state, action) {
+            Some(n) => (describe_change(state, &n), Some(n)),
+            None => (
+                format!("`{action}` cannot be executed in this state; nothing changes."),
+                None,
+            ),
+        }
+    }
+
+    /// The next state the model gives: the rules' outcome (the state unchanged if there is
+    /// none), where, as an error event of probability `drift`, one attribute of a moved
+    /// block (of any block, if none moved) drifts.
+    fn drifted(
+        &self,
+        truth: &GroundTruth,
+        state: &State,
+        action: &StepAction,
+        d: &mut Draw<'_>,
+    ) -> State {
+        let mut n = self.rule_outcome(truth, state, action).unwrap_or(*state);
+        if let Some(rng) = d.error(self.profile.drift) {
+            let moved: Vec<BlockId> = BlockId::ALL
+                .into_iter()
+                .filter(|b| n.block(*b) != state.block(*b))
+                .collect();
+            let pool = if moved.is_empty() {
+                BlockId::ALL.to_vec()
+            } else {
+                moved
+            };
+            if let Some(&b) = pool.get(rng.random_range(0..pool.len())) {
+                drift_block(n.block_mut(b), rng);
+            }
+        }
+        n
     }
 
     /// The next state by the rules: of the outcomes of `action`, the one an optimal
@@ -455,6 +614,14 @@ pub(crate) fn best_outcome(task: &Task, state: &State, action: &StepAction) -> O
                 task.distance(s),
             )
         })
+}
+
+/// A state as an answer in the form `text`, in a code fence.
+fn state_answer(s: &State, text: StateText) -> String {
+    match text {
+        StateText::Json => format!("```json\n{}\n```", s.to_json_pretty()),
+        StateText::Compact => format!("```\n{}\n```", s.to_compact()),
+    }
 }
 
 fn regions_text(s: &State) -> String {
@@ -546,6 +713,9 @@ fn malformed(stage_name: &str, rng: &mut ChaCha8Rng) -> String {
             format!("{{\"block {n}\": {{\"location\": \"table\", \"orientation\": \"upright\"")
         }
         stage::ACTION_PREDICTION => "1. Left: Grab block 2 | Right: Idle\n2. Then stack it.".into(),
+        stage::PROPAGATION_FUSED => "Change: block 2 now rests on block 1.".into(),
+        stage::PROPAGATION_BATCHED => "Step 1: block 2 now rests on block 1.\nStep 2:".into(),
+        stage::PROPAGATION_CHOICE => "The block ends up on the structure.".into(),
         _ => String::new(),
     }
 }

@@ -55,10 +55,78 @@ async fn every_query_as_sent() {
     }
 }
 
+/// The queries of the output-changing modes **[ext]**, and the compact state text in the
+/// paper's queries, from the simulated model's run.
+#[tokio::test]
+async fn every_mode_query_as_sent() {
+    use step_planner::{Propagation, SimModel, SimProfile, StateText};
+    let ts = tasks();
+    let h = handover(&ts, "Bridge", 4);
+    let sim = std::sync::Arc::new(SimModel::new(1, SimProfile::perfect(), tasks()));
+    let model = std::sync::Arc::new(Recording::new(sim));
+    let mut seen = BTreeMap::new();
+    for (propagation, text, suffix) in [
+        (Propagation::TwoStep, StateText::Compact, "compact"),
+        (Propagation::Fused, StateText::Json, "json"),
+        (Propagation::Batched, StateText::Json, "json"),
+        (Propagation::RuleGuided, StateText::Json, "json"),
+        (Propagation::Fused, StateText::Compact, "compact"),
+    ] {
+        let (p, _) = pipeline(
+            model.clone(),
+            step_planner::PipelineConfig {
+                n: 1,
+                max_rollouts: 1,
+                task_examples: 2,
+                action_examples: 1,
+                propagation_examples: 1,
+                propagation,
+                state_text: text,
+                ..Default::default()
+            },
+        );
+        p.run_step(&h).await.unwrap();
+        for r in model.take() {
+            let new_stage =
+                r.stage.starts_with("propagation_") && propagation != Propagation::TwoStep;
+            let compact_stage = text == StateText::Compact
+                && [
+                    "state_format",
+                    "propagation_state",
+                    "propagation_describe",
+                    "block_regions",
+                ]
+                .contains(&r.stage.as_str());
+            if new_stage || compact_stage {
+                seen.entry(format!("{}_{suffix}", r.stage)).or_insert(r);
+            }
+        }
+    }
+    let names: Vec<&String> = seen.keys().collect();
+    assert_eq!(
+        names,
+        [
+            "block_regions_compact",
+            "propagation_batched_json",
+            "propagation_choice_json",
+            "propagation_describe_compact",
+            "propagation_fused_compact",
+            "propagation_fused_json",
+            "propagation_state_compact",
+            "state_format_compact",
+        ]
+    );
+    for (name, r) in seen {
+        let text = message_preview(&r.messages[0]);
+        let schema = r.json_schema.as_ref().map(|s| s.name.clone());
+        insta::assert_snapshot!(name, format!("json_schema: {schema:?}\n---\n{text}"));
+    }
+}
+
 #[test]
 fn images_become_parts_in_place() {
     let p = Prompts::builtin().unwrap();
-    let ctx = json!({"examples": [{"state_json": "{}"}]});
+    let ctx = json!({"compact": false, "examples": [{"state_text": "{}"}]});
     let m = p.render("block_regions.j2", &ctx, &images(1)).unwrap();
     let kinds: Vec<bool> = m
         .parts

@@ -132,7 +132,7 @@ pub fn oracle_script(h: &HandOver, plan: Vec<StepAction>, path: Vec<State>) -> S
         )
         .on_stage("action_prediction", &plan_text)
         .when(
-            |r| r.stage.starts_with("propagation"),
+            |r| r.stage == "propagation_describe" || r.stage == "propagation_state",
             move |r| {
                 let SimPayload::Propagation {
                     state,
@@ -160,6 +160,39 @@ pub fn oracle_script(h: &HandOver, plan: Vec<StepAction>, path: Vec<State>) -> S
                 }))
             },
         )
+}
+
+/// Keeps every request it forwards to `inner`.
+pub struct Recording {
+    pub inner: Arc<dyn ChatModel>,
+    pub requests: Mutex<Vec<ChatRequest>>,
+}
+
+impl Recording {
+    pub fn new(inner: Arc<dyn ChatModel>) -> Self {
+        Self {
+            inner,
+            requests: Mutex::new(Vec::new()),
+        }
+    }
+
+    pub fn take(&self) -> Vec<ChatRequest> {
+        std::mem::take(&mut *self.requests.lock().unwrap())
+    }
+}
+
+#[async_trait]
+impl ChatModel for Recording {
+    async fn chat(&self, req: &ChatRequest) -> Result<ChatResponse, LlmError> {
+        self.requests.lock().unwrap().push(req.clone());
+        self.inner.chat(req).await
+    }
+    fn capabilities(&self) -> Capabilities {
+        self.inner.capabilities()
+    }
+    fn id(&self) -> ModelId {
+        self.inner.id()
+    }
 }
 
 /// A model that sleeps before answering (to observe concurrency in call records).
