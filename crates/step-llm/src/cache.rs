@@ -6,6 +6,11 @@
 //! file, so a run killed half-way keeps every call that completed, and a rerun or a
 //! resumed evaluation pays for nothing twice. Several processes may share one file
 //! (`busy_timeout` makes writers wait instead of failing).
+//!
+//! Streaming does not change the key: a request streamed through
+//! [`ChatModel::chat_stream`] and the same request answered by [`ChatModel::chat`]
+//! share one entry. A streamed miss passes the inner model's deltas through and stores
+//! the complete response; a hit is reported as each stored sample's whole text at once.
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -16,7 +21,7 @@ use rusqlite::{Connection, OptionalExtension, params};
 use serde::{Deserialize, Serialize};
 
 use crate::error::LlmError;
-use crate::model::{ChatModel, request_hash};
+use crate::model::{ChatModel, DeltaSink, emit_whole, request_hash};
 use crate::types::{Capabilities, ChatRequest, ChatResponse, ModelId};
 
 /// How the cache is used.
@@ -219,11 +224,28 @@ impl CachedModel {
     }
 }
 
-#[async_trait]
-impl ChatModel for CachedModel {
-    async fn chat(&self, req: &ChatRequest) -> Result<ChatResponse, LlmError> {
+impl CachedModel {
+    /// The inner model's answer, streamed to `sink` if there is one.
+    async fn ask_inner(
+        &self,
+        req: &ChatRequest,
+        sink: Option<DeltaSink<'_>>,
+    ) -> Result<ChatResponse, LlmError> {
+        match sink {
+            Some(sink) => self.inner.chat_stream(req, sink).await,
+            None => self.inner.chat(req).await,
+        }
+    }
+
+    /// The one implementation of [`ChatModel::chat`] and [`ChatModel::chat_stream`]:
+    /// the key and what is stored do not depend on `sink`.
+    async fn answer(
+        &self,
+        req: &ChatRequest,
+        sink: Option<DeltaSink<'_>>,
+    ) -> Result<ChatResponse, LlmError> {
         if self.mode == CacheMode::NoCache {
-            return self.inner.chat(req).await;
+            return self.ask_inner(req, sink).await;
         }
         let key = request_hash(self.inner.as_ref(), req)?;
         if self.mode == CacheMode::Normal
@@ -231,15 +253,33 @@ impl ChatModel for CachedModel {
         {
             hit.cache_hit = true;
             hit.attempts = 0;
+            if let Some(sink) = sink {
+                emit_whole(&hit, sink);
+            }
             return Ok(hit);
         }
-        let resp = self.inner.chat(req).await?;
+        let resp = self.ask_inner(req, sink).await?;
         if !resp.choices.is_empty() {
             self.cache
                 .put(key, self.inner.id(), req.stage.clone(), resp.clone())
                 .await?;
         }
         Ok(resp)
+    }
+}
+
+#[async_trait]
+impl ChatModel for CachedModel {
+    async fn chat(&self, req: &ChatRequest) -> Result<ChatResponse, LlmError> {
+        self.answer(req, None).await
+    }
+
+    async fn chat_stream(
+        &self,
+        req: &ChatRequest,
+        sink: DeltaSink<'_>,
+    ) -> Result<ChatResponse, LlmError> {
+        self.answer(req, Some(sink)).await
     }
 
     fn capabilities(&self) -> Capabilities {

@@ -47,6 +47,13 @@ pub struct Quirks {
     pub supports_images: bool,
     /// `response_format: json_schema` is accepted (otherwise the schema is not sent).
     pub supports_json_schema: bool,
+    /// Streamed answers (`stream: true`, server-sent events) are available; otherwise a
+    /// streamed call sends an ordinary request and reports each whole text at the end.
+    pub supports_stream: bool,
+    /// A streamed request may ask for a final usage chunk (`stream_options:
+    /// {include_usage: true}`); otherwise `stream_options` is not sent and a stream
+    /// without usage reports zero tokens.
+    pub supports_stream_usage: bool,
 }
 
 impl Default for Quirks {
@@ -58,6 +65,8 @@ impl Default for Quirks {
             supports_n: true,
             supports_images: true,
             supports_json_schema: true,
+            supports_stream: true,
+            supports_stream_usage: true,
         }
     }
 }
@@ -362,6 +371,22 @@ mod tests {
         assert_eq!(g5.quirks.token_param, TokenParam::MaxCompletionTokens);
         assert!(!g5.quirks.supports_temperature);
         assert!(cfg.prices.price("gpt-4o-2024-08-06").is_some());
+        // Profiles that say nothing about streaming stream, with usage.
+        assert!(g5.quirks.supports_stream && g5.quirks.supports_stream_usage);
+    }
+
+    #[test]
+    fn stream_quirks_parse_from_a_profile() {
+        let cfg = StepConfig::parse(
+            "[profiles.old]\nmodel = \"m\"\nsupports_stream = false\n\
+             [profiles.no_usage]\nmodel = \"m\"\nsupports_stream_usage = false\n",
+            "test",
+        )
+        .unwrap();
+        let old = &cfg.profiles["old"].quirks;
+        assert!(!old.supports_stream && old.supports_stream_usage);
+        let no_usage = &cfg.profiles["no_usage"].quirks;
+        assert!(no_usage.supports_stream && !no_usage.supports_stream_usage);
     }
 
     #[test]

@@ -7,6 +7,14 @@
 //! server (ignores `n`, no logprobs, minimal fields, extra latency). Every request body
 //! and its headers are logged, and counted, for assertions.
 //!
+//! A request with `"stream": true` is answered with server-sent events in OpenAI's
+//! format: a role chunk per choice, then the choices' texts a few characters per chunk,
+//! interleaved across choices, each chunk carrying the logprobs of its share of the
+//! tokens (when asked for), a finish chunk per choice, a usage chunk when
+//! `stream_options.include_usage` is set, and `data: [DONE]`.
+//! [`Behaviour::chunk_delay`] paces the events; [`Fault::CutMidStream`] breaks a stream
+//! off half-way. Status faults are served before any event, as a real server would.
+//!
 //! ```no_run
 //! # async fn demo() -> std::io::Result<()> {
 //! use step_llm::fake_server::{FakeReply, FakeServer};
@@ -93,6 +101,10 @@ pub enum Fault {
     CutConnection,
     /// 200 with a body that is not JSON.
     NonJson,
+    /// For a streamed request: the role chunks and about half of the text chunks, then
+    /// the connection is dropped (no finish, no `[DONE]`). For any other request, the
+    /// same as [`Fault::CutConnection`].
+    CutMidStream,
 }
 
 /// Server-wide behaviour flags.
@@ -106,6 +118,8 @@ pub struct Behaviour {
     pub no_logprobs: bool,
     /// Omit `id`, `object`, `created`, `model`, `usage`; finish reason `eos_token`.
     pub minimal_fields: bool,
+    /// Pause before each event of a streamed answer (none by default).
+    pub chunk_delay: Duration,
 }
 
 /// A request as received.
@@ -324,6 +338,8 @@ async fn handle(
         tokio::time::sleep(behaviour.latency).await;
     }
     let fault = shared.faults.lock().ok().and_then(|mut f| f.pop_front());
+    let streamed = parsed.get("stream").and_then(Value::as_bool) == Some(true);
+    let mut cut_mid_stream = false;
     match fault {
         Some(Fault::RateLimited { retry_after_secs }) => {
             let body = json!({"error": {"message": "rate limited", "type": "rate_limit"}});
@@ -343,7 +359,8 @@ async fn handle(
             return (code, body).into_response();
         }
         Some(Fault::Stall(d)) => tokio::time::sleep(d).await,
-        Some(Fault::CutConnection) => {
+        Some(Fault::CutMidStream) if streamed => cut_mid_stream = true,
+        Some(Fault::CutConnection | Fault::CutMidStream) => {
             let chunks: Vec<Result<Bytes, std::io::Error>> = vec![
                 Ok(Bytes::from_static(b"{\"choices\":[{\"message\":")),
                 Err(std::io::Error::other("connection cut by fake server")),
@@ -387,10 +404,19 @@ async fn handle(
                 .unwrap_or_else(|_| FakeReply::text("ok")),
         }
     };
+    if streamed {
+        return event_stream(&parsed, &raw, &reply, &behaviour, cut_mid_stream);
+    }
     axum::Json(completion_body(&parsed, &raw, &reply, &behaviour)).into_response()
 }
 
-fn completion_body(req: &Value, raw: &str, reply: &FakeReply, b: &Behaviour) -> Value {
+/// The choices a request gets from a reply: `(text, token logprobs)` for each of the
+/// `n` served, and whether logprobs are to be returned.
+fn served_choices(
+    req: &Value,
+    reply: &FakeReply,
+    b: &Behaviour,
+) -> (Vec<(String, Vec<f64>)>, bool) {
     let n = if b.ignore_n {
         1
     } else {
@@ -401,8 +427,7 @@ fn completion_body(req: &Value, raw: &str, reply: &FakeReply, b: &Behaviour) -> 
     };
     let want_logprobs =
         req.get("logprobs").and_then(Value::as_bool) == Some(true) && !b.no_logprobs;
-    let mut completion_tokens = 0usize;
-    let choices: Vec<Value> = (0..n)
+    let choices = (0..n)
         .map(|i| {
             let c = reply
                 .choices
@@ -412,24 +437,48 @@ fn completion_body(req: &Value, raw: &str, reply: &FakeReply, b: &Behaviour) -> 
                     text: String::new(),
                     logprobs: None,
                 });
-            let words: Vec<&str> = c.text.split_whitespace().collect();
-            let lps = c
-                .logprobs
-                .clone()
-                .unwrap_or_else(|| vec![-0.1; words.len().max(1)]);
-            completion_tokens += lps.len();
+            let words = c.text.split_whitespace().count();
+            let lps = c.logprobs.unwrap_or_else(|| vec![-0.1; words.max(1)]);
+            (c.text, lps)
+        })
+        .collect();
+    (choices, want_logprobs)
+}
+
+/// The `logprobs` object of a choice or chunk: tokens `first..` with these logprobs.
+fn logprobs_json(first: usize, lps: &[f64]) -> Value {
+    let content: Vec<Value> = lps
+        .iter()
+        .enumerate()
+        .map(|(k, lp)| {
+            json!({"token": format!("t{}", first + k), "logprob": lp, "bytes": null, "top_logprobs": []})
+        })
+        .collect();
+    json!({ "content": content })
+}
+
+fn finish_reason(b: &Behaviour) -> &'static str {
+    if b.minimal_fields {
+        "eos_token"
+    } else {
+        "stop"
+    }
+}
+
+fn completion_body(req: &Value, raw: &str, reply: &FakeReply, b: &Behaviour) -> Value {
+    let (served, want_logprobs) = served_choices(req, reply, b);
+    let completion_tokens: usize = served.iter().map(|(_, lps)| lps.len()).sum();
+    let choices: Vec<Value> = served
+        .iter()
+        .enumerate()
+        .map(|(i, (text, lps))| {
             let mut choice = json!({
                 "index": i,
-                "message": {"role": "assistant", "content": c.text},
-                "finish_reason": if b.minimal_fields { "eos_token" } else { "stop" },
+                "message": {"role": "assistant", "content": text},
+                "finish_reason": finish_reason(b),
             });
             if want_logprobs && let Some(obj) = choice.as_object_mut() {
-                let content: Vec<Value> = lps
-                    .iter()
-                    .enumerate()
-                    .map(|(k, lp)| json!({"token": format!("t{k}"), "logprob": lp, "bytes": null, "top_logprobs": []}))
-                    .collect();
-                obj.insert("logprobs".into(), json!({"content": content}));
+                obj.insert("logprobs".into(), logprobs_json(0, lps));
             }
             choice
         })
@@ -450,4 +499,142 @@ fn completion_body(req: &Value, raw: &str, reply: &FakeReply, b: &Behaviour) -> 
             "total_tokens": prompt_tokens + completion_tokens,
         }
     })
+}
+
+/// How long a cut stream stays open after its last event, so that event reaches the client.
+const CUT_PAUSE: Duration = Duration::from_millis(20);
+
+/// Characters per text chunk of a streamed answer.
+const STREAM_CHUNK_CHARS: usize = 3;
+
+/// `text` in pieces of [`STREAM_CHUNK_CHARS`] characters (one empty piece if empty).
+fn pieces(text: &str) -> Vec<String> {
+    let chars: Vec<char> = text.chars().collect();
+    if chars.is_empty() {
+        return vec![String::new()];
+    }
+    chars
+        .chunks(STREAM_CHUNK_CHARS)
+        .map(|c| c.iter().collect())
+        .collect()
+}
+
+/// The events of a streamed answer, each a whole `data: …` event, with how many role
+/// chunks come first and how many text chunks follow them.
+fn stream_events(
+    req: &Value,
+    raw: &str,
+    reply: &FakeReply,
+    b: &Behaviour,
+) -> (Vec<String>, usize, usize) {
+    let (served, want_logprobs) = served_choices(req, reply, b);
+    let envelope = |choices: Value| -> String {
+        let chunk = if b.minimal_fields {
+            json!({ "choices": choices })
+        } else {
+            json!({
+                "id": "chatcmpl-fake",
+                "object": "chat.completion.chunk",
+                "created": 0,
+                "model": req.get("model").cloned().unwrap_or(Value::Null),
+                "choices": choices,
+            })
+        };
+        format!("data: {chunk}\n\n")
+    };
+    let mut events: Vec<String> = (0..served.len())
+        .map(|i| {
+            envelope(json!([{
+                "index": i,
+                "delta": {"role": "assistant", "content": ""},
+                "finish_reason": null,
+            }]))
+        })
+        .collect();
+    let roles = events.len();
+    let split: Vec<Vec<String>> = served.iter().map(|(text, _)| pieces(text)).collect();
+    let rounds = split.iter().map(Vec::len).max().unwrap_or(0);
+    for r in 0..rounds {
+        for (i, ((_, lps), parts)) in served.iter().zip(&split).enumerate() {
+            let Some(part) = parts.get(r) else { continue };
+            let mut choice = json!({
+                "index": i,
+                "delta": {"content": part},
+                "finish_reason": null,
+            });
+            if want_logprobs && let Some(obj) = choice.as_object_mut() {
+                // Piece r carries tokens r·m/P .. (r+1)·m/P of the choice's m tokens.
+                let (m, p) = (lps.len(), parts.len());
+                let (from, to) = (r * m / p, (r + 1) * m / p);
+                let share = lps.get(from..to).unwrap_or_default();
+                obj.insert("logprobs".into(), logprobs_json(from, share));
+            }
+            events.push(envelope(json!([choice])));
+        }
+    }
+    let texts = events.len() - roles;
+    for i in 0..served.len() {
+        events.push(envelope(json!([{
+            "index": i,
+            "delta": {},
+            "finish_reason": finish_reason(b),
+        }])));
+    }
+    let include_usage = req
+        .pointer("/stream_options/include_usage")
+        .and_then(Value::as_bool)
+        == Some(true);
+    if include_usage && !b.minimal_fields {
+        let prompt_tokens = raw.len() / 4;
+        let completion_tokens: usize = served.iter().map(|(_, lps)| lps.len()).sum();
+        let chunk = json!({
+            "id": "chatcmpl-fake",
+            "object": "chat.completion.chunk",
+            "created": 0,
+            "model": req.get("model").cloned().unwrap_or(Value::Null),
+            "choices": [],
+            "usage": {
+                "prompt_tokens": prompt_tokens,
+                "completion_tokens": completion_tokens,
+                "total_tokens": prompt_tokens + completion_tokens,
+            }
+        });
+        events.push(format!("data: {chunk}\n\n"));
+    }
+    events.push("data: [DONE]\n\n".to_owned());
+    (events, roles, texts)
+}
+
+/// A `text/event-stream` response, paced by `chunk_delay`; `cut` stops it half-way
+/// through the text chunks and drops the connection.
+fn event_stream(req: &Value, raw: &str, reply: &FakeReply, b: &Behaviour, cut: bool) -> Response {
+    use futures_util::StreamExt;
+    let (events, roles, texts) = stream_events(req, raw, reply, b);
+    let mut items: Vec<Result<Bytes, std::io::Error>> =
+        events.into_iter().map(|e| Ok(Bytes::from(e))).collect();
+    if cut {
+        items.truncate(roles + texts.div_ceil(2));
+        items.push(Err(std::io::Error::other("stream cut by fake server")));
+    }
+    let delay = b.chunk_delay;
+    let body = futures_util::stream::iter(items).then(move |item| async move {
+        if !delay.is_zero() {
+            tokio::time::sleep(delay).await;
+        }
+        if item.is_err() {
+            // Let hyper flush what was sent first: an error that is ready at once drops
+            // the buffered events with the connection, and nothing would arrive.
+            tokio::time::sleep(CUT_PAUSE).await;
+        }
+        item
+    });
+    (
+        StatusCode::OK,
+        [
+            (header::CONTENT_TYPE, "text/event-stream"),
+            (header::CACHE_CONTROL, "no-cache"),
+        ],
+        Body::from_stream(body),
+    )
+        .into_response()
 }

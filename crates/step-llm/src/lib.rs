@@ -19,6 +19,18 @@
 //! critical-path time of concurrent calls; [`insert_calls`] stores them in a results
 //! database.
 //!
+//! Answers can also be streamed, so a stage can start on the first lines of an answer
+//! before the last is generated. [`ChatModel::chat_stream`] reports each sample's text to
+//! a [`DeltaSink`] as [`Delta::Text`] pieces, in the order they were generated, then
+//! returns the same [`ChatResponse`] as [`ChatModel::chat`]; a [`Delta::Restart`] says
+//! that a transient fault mid-stream is being retried and everything streamed so far is
+//! void. [`OpenAiClient`] reads the endpoint's server-sent events, [`LatencyModel`]
+//! releases text token by token over its simulated delay, [`CachedModel`] reports a hit
+//! whole and at once, and every other model reports each whole text when it is done
+//! (the default). [`ModelRunner::run_streaming`] streams through the runner with the
+//! same selection and record as [`ModelRunner::run_with`]. Streaming changes neither
+//! request hashes nor cache keys.
+//!
 //! Transient failures (429, 5xx, timeouts, dropped connections) are retried with
 //! jittered exponential backoff, honouring `Retry-After`, bounded by attempts and by total
 //! time; everything else is an [`LlmError`] carrying the endpoint, status, attempt count
@@ -27,7 +39,8 @@
 //! any text an error keeps.
 //!
 //! [`LatencyModel`] wraps any model and sleeps as long as a remote endpoint would take
-//! (time to first token plus time per output token), so offline runs measure schedules.
+//! (time to first token plus time per output token), so offline runs measure schedules;
+//! streamed, it delivers each token's text at the instant that token would arrive.
 //!
 //! [`fake_server`] is a scripted OpenAI-compatible HTTP server for tests and benchmarks
 //! of this and higher layers; [`ping()`] probes a real endpoint.
@@ -55,7 +68,7 @@ pub use config::{
 pub use error::LlmError;
 pub use latency::{LatencyModel, LatencyProfile, critical_path_calls};
 pub use limits::WindowLimiter;
-pub use model::{ChatModel, ScriptedModel, canonical_json, request_hash};
+pub use model::{ChatModel, Delta, DeltaSink, ScriptedModel, canonical_json, request_hash};
 pub use openai::OpenAiClient;
 pub use ping::{PingReport, Probe, ping, ping_blocking, tiny_png};
 pub use record::{CallRecord, CallSummary, Recorder, create_calls_table, insert_calls, summarise};

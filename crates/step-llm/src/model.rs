@@ -1,4 +1,10 @@
 //! The model trait, the request hash, and a scripted fake model for tests of higher layers.
+//!
+//! A model answers a request either at once ([`ChatModel::chat`]) or while it is being
+//! generated ([`ChatModel::chat_stream`]): the second reports every sample's text to a
+//! [`DeltaSink`] as [`Delta`]s, in the order they were generated, and then returns the
+//! same [`ChatResponse`]. Models that cannot stream inherit a default that reports each
+//! whole text once, after the answer is complete, so every model can be streamed.
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
@@ -9,6 +15,35 @@ use sha2::{Digest, Sha256};
 use crate::error::LlmError;
 use crate::types::{Capabilities, ChatRequest, ChatResponse, ModelId};
 
+/// One event of a streamed answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delta<'a> {
+    /// More text of sample `sample` (0-based index into the eventual `choices`).
+    Text {
+        /// The sample this text belongs to.
+        sample: usize,
+        /// The new text, to be appended to what the sample has streamed so far.
+        text: &'a str,
+    },
+    /// Everything streamed so far is void (a transient fault mid-stream is being
+    /// retried); the answer starts again from empty.
+    Restart,
+}
+
+/// Where streamed text goes. Called in generation order; must not block.
+pub type DeltaSink<'a> = &'a (dyn Fn(Delta<'_>) + Send + Sync);
+
+/// Reports each choice of a complete response as one [`Delta::Text`], in sample order:
+/// what a model that cannot stream (or a cache hit) has to say.
+pub(crate) fn emit_whole(resp: &ChatResponse, sink: DeltaSink<'_>) {
+    for (sample, choice) in resp.choices.iter().enumerate() {
+        sink(Delta::Text {
+            sample,
+            text: &choice.text,
+        });
+    }
+}
+
 /// A chat model: anything that answers a [`ChatRequest`] with samples.
 ///
 /// Real endpoints ([`crate::OpenAiClient`]), the response cache ([`crate::CachedModel`]),
@@ -18,6 +53,20 @@ use crate::types::{Capabilities, ChatRequest, ChatResponse, ModelId};
 pub trait ChatModel: Send + Sync {
     /// Answers one request (all `n` samples).
     async fn chat(&self, req: &ChatRequest) -> Result<ChatResponse, LlmError>;
+
+    /// Answers like [`Self::chat`], reporting each sample's text to `sink` as it is
+    /// generated. On success, the concatenation of the `Text` deltas of sample i after
+    /// the last `Restart` equals `choices[i].text` of the returned response. The default
+    /// calls `chat` and reports each choice's whole text once.
+    async fn chat_stream(
+        &self,
+        req: &ChatRequest,
+        sink: DeltaSink<'_>,
+    ) -> Result<ChatResponse, LlmError> {
+        let resp = self.chat(req).await?;
+        emit_whole(&resp, sink);
+        Ok(resp)
+    }
 
     /// What this model supports.
     fn capabilities(&self) -> Capabilities;
@@ -38,6 +87,13 @@ pub trait ChatModel: Send + Sync {
 impl<T: ChatModel + ?Sized> ChatModel for Arc<T> {
     async fn chat(&self, req: &ChatRequest) -> Result<ChatResponse, LlmError> {
         (**self).chat(req).await
+    }
+    async fn chat_stream(
+        &self,
+        req: &ChatRequest,
+        sink: DeltaSink<'_>,
+    ) -> Result<ChatResponse, LlmError> {
+        (**self).chat_stream(req, sink).await
     }
     fn capabilities(&self) -> Capabilities {
         (**self).capabilities()
@@ -260,5 +316,27 @@ mod tests {
         let other = ChatRequest::new("other", vec![]);
         assert!(matches!(m.chat(&other).await, Err(LlmError::Script { .. })));
         assert_eq!(m.call_count(), 3);
+    }
+
+    #[tokio::test]
+    async fn default_stream_reports_each_whole_text_once() {
+        let m = ScriptedModel::new();
+        m.push(Ok(ChatResponse::from_choices(vec![
+            crate::types::Choice::text("a\nb"),
+            crate::types::Choice::text(""),
+        ])));
+        let seen = Mutex::new(Vec::new());
+        let sink = |d: Delta<'_>| {
+            if let Delta::Text { sample, text } = d {
+                seen.lock().unwrap().push((sample, text.to_owned()));
+            }
+        };
+        let req = ChatRequest::new("s", vec![Message::user("x")]);
+        let resp = m.chat_stream(&req, &sink).await.unwrap();
+        assert_eq!(resp.choices.len(), 2);
+        assert_eq!(
+            seen.into_inner().unwrap(),
+            vec![(0, "a\nb".to_owned()), (1, String::new())]
+        );
     }
 }

@@ -7,8 +7,33 @@
 //! honouring `Retry-After`, bounded by both an attempt count and a total time budget.
 //! A 2xx body that is not the expected JSON is *not* retried: it is returned as
 //! [`LlmError::Parse`] with the raw body.
+//!
+//! # Streaming
+//!
+//! [`ChatModel::chat_stream`] sends the same body plus `"stream": true` and, unless the
+//! [`Quirks::supports_stream_usage`] flag is off, `"stream_options": {"include_usage":
+//! true}`, then reads the server-sent events as they arrive: `data: {…}` chunks whose
+//! `choices[].delta.content` is reported to the sink as the text of sample
+//! `choices[].index` (indices of `n` and above are dropped, as [`ChatModel::chat`]
+//! truncates them), `choices[].logprobs.content[]` accumulated per choice exactly as a
+//! whole response's, `finish_reason`, the final usage chunk, and `data: [DONE]`. The
+//! stream fields are added only when sending: [`OpenAiClient::build_body`], and with it
+//! the request hash and the cache key, is the same streamed or not.
+//!
+//! An HTTP error status arrives before any event and is handled exactly as for a whole
+//! response. A connection cut mid-stream, a per-request timeout, an `error` event, or a
+//! stream that ends before `[DONE]` (with some choice unfinished) is transient: the
+//! sink gets [`crate::Delta::Restart`] (if any text had been reported) and the request
+//! is retried under the same attempt and time bounds. A `data:` line that is not JSON is
+//! [`LlmError::Parse`] with the line, not retried. A 2xx answer that is not
+//! `text/event-stream` (a server that ignores `stream`) is parsed as a whole response
+//! and reported whole. With [`Quirks::supports_stream`] off, or when `n` is emulated by
+//! single-choice requests ([`Quirks::supports_n`] off), the call is not streamed: the
+//! ordinary request is sent and each whole text is reported once it is complete.
 
+use std::collections::BTreeMap;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use async_trait::async_trait;
@@ -20,7 +45,7 @@ use tokio::time::Instant;
 use crate::config::{ClientSettings, Quirks, ResolvedProfile, StepConfig, TokenParam};
 use crate::error::LlmError;
 use crate::limits::WindowLimiter;
-use crate::model::ChatModel;
+use crate::model::{ChatModel, Delta, DeltaSink, emit_whole};
 use crate::secret::{ApiKey, redact};
 use crate::types::{Capabilities, ChatRequest, ChatResponse, Choice, ModelId, Part, Role, Usage};
 
@@ -71,6 +96,13 @@ enum AttemptError {
         message: String,
         raw: String,
     },
+}
+
+/// Where one streamed request reports its text: `emit(sample, text)`, samples below `n`.
+#[derive(Clone, Copy)]
+struct StreamTo<'a> {
+    sink: DeltaSink<'a>,
+    n: usize,
 }
 
 impl AttemptError {
@@ -229,6 +261,18 @@ impl OpenAiClient {
 
     /// Sends one body with retries; returns the parsed response (attempts filled in).
     async fn send(&self, body: &Value, est_tokens: u64) -> Result<ChatResponse, LlmError> {
+        self.send_with(body, est_tokens, None).await
+    }
+
+    /// [`Self::send`], streaming to `stream` when given (the body must then ask for a
+    /// stream). Before retrying an attempt that had reported text, the sink gets
+    /// [`Delta::Restart`].
+    async fn send_with(
+        &self,
+        body: &Value,
+        est_tokens: u64,
+        stream: Option<StreamTo<'_>>,
+    ) -> Result<ChatResponse, LlmError> {
         let inner = &self.inner;
         let s = &inner.settings;
         let started = Instant::now();
@@ -237,6 +281,14 @@ impl OpenAiClient {
         let bytes = serde_json::to_vec(body).map_err(|e| LlmError::Serialize {
             message: e.to_string(),
         })?;
+        // Whether the current attempt has reported text (so a retry must void it).
+        let emitted = AtomicBool::new(false);
+        let emit = |sample: usize, text: &str| {
+            if let Some(to) = stream {
+                emitted.store(true, Ordering::SeqCst);
+                (to.sink)(Delta::Text { sample, text });
+            }
+        };
         let mut attempt: u32 = 0;
         loop {
             attempt += 1;
@@ -257,7 +309,13 @@ impl OpenAiClient {
                         })?;
                 let remaining = deadline.saturating_duration_since(Instant::now());
                 let timeout = s.timeout().min(remaining);
-                match tokio::time::timeout(timeout, self.send_once(bytes.clone())).await {
+                let once = async {
+                    match stream {
+                        Some(to) => self.send_once_stream(bytes.clone(), to.n, &emit).await,
+                        None => self.send_once(bytes.clone()).await,
+                    }
+                };
+                match tokio::time::timeout(timeout, once).await {
                     Ok(r) => r,
                     Err(_) => Err(AttemptError::Timeout),
                 }
@@ -288,6 +346,11 @@ impl OpenAiClient {
                     last_error: last,
                 });
             }
+            if let Some(to) = stream
+                && emitted.swap(false, Ordering::SeqCst)
+            {
+                (to.sink)(Delta::Restart);
+            }
             tracing::debug!(
                 endpoint = %inner.endpoint,
                 attempt,
@@ -298,19 +361,28 @@ impl OpenAiClient {
         }
     }
 
-    async fn send_once(&self, body: Vec<u8>) -> Result<ChatResponse, AttemptError> {
+    /// The POST of `body` to the chat-completions endpoint, with the key if any.
+    fn post(&self, body: Vec<u8>) -> reqwest::RequestBuilder {
         let inner = &self.inner;
-        let key = inner.api_key.as_ref();
         let url = format!("{}/chat/completions", inner.base_url);
-        let mut rb = inner
+        let rb = inner
             .http
             .post(url)
             .header(reqwest::header::CONTENT_TYPE, "application/json")
             .body(body);
-        if let Some(k) = key {
-            rb = rb.bearer_auth(k.expose());
+        match inner.api_key.as_ref() {
+            Some(k) => rb.bearer_auth(k.expose()),
+            None => rb,
         }
-        let resp = rb.send().await.map_err(|e| classify(&e, key))?;
+    }
+
+    async fn send_once(&self, body: Vec<u8>) -> Result<ChatResponse, AttemptError> {
+        let key = self.inner.api_key.as_ref();
+        let resp = self
+            .post(body)
+            .send()
+            .await
+            .map_err(|e| classify(&e, key))?;
         let status = resp.status().as_u16();
         let retry_after = retry_after(resp.headers());
         let text = resp.text().await.map_err(|e| classify(&e, key))?;
@@ -325,6 +397,119 @@ impl OpenAiClient {
             message,
             raw: redact(&text, key, MAX_BODY_IN_ERROR),
         })
+    }
+
+    /// One streamed attempt: the status is checked as in [`Self::send_once`], then the
+    /// events are read as they arrive, each text delta passed to `emit`.
+    async fn send_once_stream(
+        &self,
+        body: Vec<u8>,
+        n: usize,
+        emit: &(dyn Fn(usize, &str) + Sync),
+    ) -> Result<ChatResponse, AttemptError> {
+        let key = self.inner.api_key.as_ref();
+        let mut resp = self
+            .post(body)
+            .send()
+            .await
+            .map_err(|e| classify(&e, key))?;
+        let status = resp.status().as_u16();
+        let retry_after = retry_after(resp.headers());
+        let event_stream = resp
+            .headers()
+            .get(reqwest::header::CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .is_some_and(|v| v.to_ascii_lowercase().contains("text/event-stream"));
+        if !(200..300).contains(&status) {
+            let text = resp.text().await.map_err(|e| classify(&e, key))?;
+            return Err(AttemptError::Status {
+                status,
+                body: redact(&text, key, MAX_BODY_IN_ERROR),
+                retry_after,
+            });
+        }
+        let stream_error = |e: StreamError| match e {
+            StreamError::Malformed { message, raw } => AttemptError::Parse {
+                message,
+                raw: redact(&raw, key, MAX_BODY_IN_ERROR),
+            },
+            StreamError::Transient(m) => {
+                AttemptError::Connection(redact(&m, key, MAX_BODY_IN_ERROR))
+            }
+        };
+        let mut events = SseReader::new(n);
+        if !event_stream {
+            // A server that ignored `stream` (or mislabels its events): read it whole.
+            let text = resp.text().await.map_err(|e| classify(&e, key))?;
+            if !text.trim_start().starts_with("data:") {
+                let whole = parse_response(&text).map_err(|message| AttemptError::Parse {
+                    message,
+                    raw: redact(&text, key, MAX_BODY_IN_ERROR),
+                })?;
+                for (sample, choice) in whole.choices.iter().enumerate().take(n) {
+                    emit(sample, &choice.text);
+                }
+                return Ok(whole);
+            }
+            events.feed(text.as_bytes(), emit).map_err(stream_error)?;
+            return events.finish(emit).map_err(stream_error);
+        }
+        while !events.done() {
+            match resp.chunk().await.map_err(|e| classify(&e, key))? {
+                Some(bytes) => events.feed(&bytes, emit).map_err(stream_error)?,
+                None => break,
+            }
+        }
+        events.finish(emit).map_err(stream_error)
+    }
+
+    /// `body` as sent when streaming: the hashed body plus the stream fields.
+    fn stream_body(&self, body: &Value) -> Value {
+        let mut body = body.clone();
+        if let Some(obj) = body.as_object_mut() {
+            obj.insert("stream".into(), json!(true));
+            if self.quirks.supports_stream_usage {
+                obj.insert("stream_options".into(), json!({"include_usage": true}));
+            }
+        }
+        body
+    }
+
+    /// Tops up a response with fewer than `n` choices (a server that ignored `n`) with
+    /// single-choice requests, reporting the extra samples whole to `sink`, and drops
+    /// choices beyond `n`.
+    async fn top_up(
+        &self,
+        req: &ChatRequest,
+        n: u32,
+        resp: &mut ChatResponse,
+        sink: Option<DeltaSink<'_>>,
+    ) -> Result<(), LlmError> {
+        let got = resp.choices.len() as u32;
+        if got < n {
+            // The server ignored `n`: top up with single-choice requests so the caller
+            // still gets the samples its selection rule needs.
+            tracing::warn!(
+                endpoint = %self.inner.endpoint,
+                asked = n,
+                got,
+                "endpoint returned fewer choices than n; topping up (consider supports_n = false)"
+            );
+            let extra = self.single_choice_requests(req, n - got).await?;
+            if let Some(sink) = sink {
+                for (j, choice) in extra.choices.iter().enumerate() {
+                    sink(Delta::Text {
+                        sample: got as usize + j,
+                        text: &choice.text,
+                    });
+                }
+            }
+            resp.choices.extend(extra.choices);
+            resp.usage += extra.usage;
+            resp.attempts += extra.attempts;
+        }
+        resp.choices.truncate(n as usize);
+        Ok(())
     }
 
     fn to_error(&self, err: AttemptError, attempts: u32, started: Instant) -> LlmError {
@@ -386,22 +571,32 @@ impl ChatModel for OpenAiClient {
         }
         let body = self.build_body(req, n)?;
         let mut resp = self.send(&body, Self::estimate_tokens(req, n)).await?;
-        let got = resp.choices.len() as u32;
-        if got < n {
-            // The server ignored `n`: top up with single-choice requests so the caller
-            // still gets the samples its selection rule needs.
-            tracing::warn!(
-                endpoint = %self.inner.endpoint,
-                asked = n,
-                got,
-                "endpoint returned fewer choices than n; topping up (consider supports_n = false)"
-            );
-            let extra = self.single_choice_requests(req, n - got).await?;
-            resp.choices.extend(extra.choices);
-            resp.usage += extra.usage;
-            resp.attempts += extra.attempts;
+        self.top_up(req, n, &mut resp, None).await?;
+        Ok(resp)
+    }
+
+    async fn chat_stream(
+        &self,
+        req: &ChatRequest,
+        sink: DeltaSink<'_>,
+    ) -> Result<ChatResponse, LlmError> {
+        let n = req.n.max(1);
+        if !self.quirks.supports_stream || (n > 1 && !self.quirks.supports_n) {
+            // Not streamed: `n` separate requests would each restart on their own, and a
+            // `Restart` voids every sample; an endpoint without streams has no choice.
+            let resp = self.chat(req).await?;
+            emit_whole(&resp, sink);
+            return Ok(resp);
         }
-        resp.choices.truncate(n as usize);
+        let body = self.stream_body(&self.build_body(req, n)?);
+        let to = StreamTo {
+            sink,
+            n: n as usize,
+        };
+        let mut resp = self
+            .send_with(&body, Self::estimate_tokens(req, n), Some(to))
+            .await?;
+        self.top_up(req, n, &mut resp, Some(sink)).await?;
         Ok(resp)
     }
 
@@ -654,6 +849,241 @@ pub(crate) fn parse_response(text: &str) -> Result<ChatResponse, String> {
     })
 }
 
+// ---- server-sent events of a streamed answer ----
+
+#[derive(Deserialize)]
+struct WireChunk {
+    #[serde(default)]
+    choices: Option<Vec<WireChunkChoice>>,
+    #[serde(default)]
+    usage: Option<WireUsage>,
+    #[serde(default)]
+    error: Option<Value>,
+}
+
+#[derive(Deserialize)]
+struct WireChunkChoice {
+    #[serde(default)]
+    index: Option<u64>,
+    #[serde(default)]
+    delta: Option<WireDelta>,
+    /// Completions-style servers stream the text here.
+    #[serde(default)]
+    text: Option<String>,
+    #[serde(default)]
+    finish_reason: Option<Value>,
+    #[serde(default)]
+    logprobs: Option<WireLogprobs>,
+}
+
+#[derive(Deserialize)]
+struct WireDelta {
+    #[serde(default)]
+    content: Option<Value>,
+    #[serde(default)]
+    refusal: Option<String>,
+}
+
+/// Why a stream could not be read to a response.
+#[derive(Debug, PartialEq)]
+enum StreamError {
+    /// An event that is not what the protocol says: not retried, the raw text is kept.
+    Malformed { message: String, raw: String },
+    /// The stream broke off or the server reported an error in it: retried.
+    Transient(String),
+}
+
+/// One choice as accumulated from its deltas.
+#[derive(Default)]
+struct StreamedChoice {
+    text: String,
+    refusal: String,
+    logprobs: Option<Vec<f64>>,
+    finish_reason: Option<String>,
+}
+
+/// Reads the server-sent events of one streamed answer, fed bytes as they arrive.
+struct SseReader {
+    /// Bytes of the line not yet ended.
+    line: Vec<u8>,
+    /// The start of the stream, kept for errors about the stream as a whole.
+    head: Vec<u8>,
+    n: usize,
+    choices: BTreeMap<usize, StreamedChoice>,
+    usage: Option<Usage>,
+    done: bool,
+}
+
+impl SseReader {
+    fn new(n: usize) -> Self {
+        Self {
+            line: Vec::new(),
+            head: Vec::new(),
+            n,
+            choices: BTreeMap::new(),
+            usage: None,
+            done: false,
+        }
+    }
+
+    /// Whether `data: [DONE]` was seen.
+    fn done(&self) -> bool {
+        self.done
+    }
+
+    /// Reads `bytes`, reporting new text of each sample to `emit`. Lines are split on
+    /// bytes, so a character cut between two network chunks is joined before decoding.
+    fn feed(
+        &mut self,
+        bytes: &[u8],
+        emit: &(dyn Fn(usize, &str) + Sync),
+    ) -> Result<(), StreamError> {
+        let room = MAX_BODY_IN_ERROR.saturating_sub(self.head.len());
+        self.head
+            .extend_from_slice(bytes.get(..room.min(bytes.len())).unwrap_or_default());
+        for &b in bytes {
+            if self.done {
+                break;
+            }
+            if b == b'\n' {
+                let line = std::mem::take(&mut self.line);
+                self.line_ended(&line, emit)?;
+            } else {
+                self.line.push(b);
+            }
+        }
+        Ok(())
+    }
+
+    fn line_ended(
+        &mut self,
+        line: &[u8],
+        emit: &(dyn Fn(usize, &str) + Sync),
+    ) -> Result<(), StreamError> {
+        let line = line.strip_suffix(b"\r").unwrap_or(line);
+        let line = std::str::from_utf8(line).map_err(|e| StreamError::Malformed {
+            message: format!("event line is not UTF-8: {e}"),
+            raw: String::from_utf8_lossy(line).into_owned(),
+        })?;
+        // Blank lines end events and `:` lines are comments (keep-alives); `event:`,
+        // `id:` and `retry:` carry nothing we use. Each `data:` line is taken as a whole
+        // event: chat servers send one JSON object per line, and some omit the blank
+        // line between events.
+        let Some(data) = line.strip_prefix("data:") else {
+            return Ok(());
+        };
+        let data = data.strip_prefix(' ').unwrap_or(data);
+        if data.trim() == "[DONE]" {
+            self.done = true;
+            return Ok(());
+        }
+        let chunk: WireChunk = serde_json::from_str(data).map_err(|e| StreamError::Malformed {
+            message: format!("stream event is not a chat-completion chunk: {e}"),
+            raw: data.to_owned(),
+        })?;
+        if let Some(err) = chunk.error.filter(|e| !e.is_null()) {
+            return Err(StreamError::Transient(format!(
+                "error event in the stream: {err}"
+            )));
+        }
+        for c in chunk.choices.unwrap_or_default() {
+            let index = c
+                .index
+                .map_or(0, |i| usize::try_from(i).unwrap_or(usize::MAX));
+            if index >= self.n {
+                continue;
+            }
+            let acc = self.choices.entry(index).or_default();
+            let mut text = c.text.unwrap_or_default();
+            if let Some(d) = c.delta {
+                text.push_str(&d.content.as_ref().map(content_text).unwrap_or_default());
+                if let Some(r) = d.refusal {
+                    acc.refusal.push_str(&r);
+                }
+            }
+            if !text.is_empty() {
+                acc.text.push_str(&text);
+                emit(index, &text);
+            }
+            if let Some(l) = c.logprobs {
+                if let Some(content) = l.content {
+                    acc.logprobs
+                        .get_or_insert_with(Vec::new)
+                        .extend(content.iter().filter_map(|t| t.logprob));
+                } else if let Some(v) = l.token_logprobs {
+                    acc.logprobs
+                        .get_or_insert_with(Vec::new)
+                        .extend(v.into_iter().flatten());
+                }
+            }
+            match c.finish_reason {
+                None | Some(Value::Null) => {}
+                Some(Value::String(s)) => acc.finish_reason = Some(s),
+                Some(other) => acc.finish_reason = Some(other.to_string()),
+            }
+        }
+        if let Some(u) = chunk.usage {
+            self.usage = Some(Usage {
+                prompt_tokens: u.prompt_tokens.unwrap_or(0),
+                completion_tokens: u.completion_tokens.unwrap_or(0),
+            });
+        }
+        Ok(())
+    }
+
+    /// The response, once the stream has ended. Complete means `[DONE]` was seen, or
+    /// the stream ended cleanly with every choice finished (servers that never send
+    /// `[DONE]`); anything else broke off and is transient.
+    fn finish(mut self, emit: &(dyn Fn(usize, &str) + Sync)) -> Result<ChatResponse, StreamError> {
+        if !self.done && !self.line.is_empty() {
+            // The last line had no newline.
+            let line = std::mem::take(&mut self.line);
+            self.line_ended(&line, emit)?;
+        }
+        let finished =
+            !self.choices.is_empty() && self.choices.values().all(|c| c.finish_reason.is_some());
+        if !self.done && !finished {
+            return Err(StreamError::Transient(
+                "the stream ended before data: [DONE]".to_owned(),
+            ));
+        }
+        if self.choices.is_empty() {
+            return Err(StreamError::Malformed {
+                message: "the stream had no choices".to_owned(),
+                raw: String::from_utf8_lossy(&self.head).into_owned(),
+            });
+        }
+        let head = String::from_utf8_lossy(&self.head).into_owned();
+        let mut choices = Vec::with_capacity(self.choices.len());
+        for (expected, (index, c)) in self.choices.into_iter().enumerate() {
+            if index != expected {
+                return Err(StreamError::Malformed {
+                    message: format!("the stream has choice {index} but no choice {expected}"),
+                    raw: head,
+                });
+            }
+            // As for a whole response: a refusal stands in for missing content.
+            let text = if c.text.is_empty() && !c.refusal.is_empty() {
+                emit(index, &c.refusal);
+                c.refusal
+            } else {
+                c.text
+            };
+            choices.push(Choice {
+                text,
+                logprobs: c.logprobs,
+                finish_reason: c.finish_reason,
+            });
+        }
+        Ok(ChatResponse {
+            choices,
+            usage: self.usage.unwrap_or_default(),
+            attempts: 0,
+            cache_hit: false,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -714,6 +1144,106 @@ mod tests {
             "Wed, 21 Oct 2015 07:28:00 GMT".parse().unwrap(),
         );
         assert_eq!(retry_after(&d), None);
+    }
+
+    /// Feeds `parts` to a reader for `n` samples; returns the result and the deltas.
+    fn read_stream(
+        n: usize,
+        parts: &[&[u8]],
+    ) -> (Result<ChatResponse, StreamError>, Vec<(usize, String)>) {
+        let seen = std::sync::Mutex::new(Vec::new());
+        let emit = |i: usize, t: &str| seen.lock().unwrap().push((i, t.to_owned()));
+        let mut r = SseReader::new(n);
+        let mut out = Ok(());
+        for p in parts {
+            out = out.and_then(|()| r.feed(p, &emit));
+        }
+        let result = out.and_then(|()| r.finish(&emit));
+        (result, seen.into_inner().unwrap())
+    }
+
+    #[test]
+    fn stream_events_accumulate_text_logprobs_finish_and_usage() {
+        let body = "data: {\"choices\":[{\"index\":0,\"delta\":{\"role\":\"assistant\",\"content\":\"\"},\"logprobs\":null}]}\r\n\r\n\
+            : keep-alive\n\n\
+            event: message\n\
+            data: {\"choices\":[{\"index\":1,\"delta\":{\"content\":\"ü\"},\"logprobs\":{\"content\":[{\"token\":\"ü\",\"logprob\":-2.0}]}}]}\n\n\
+            data: {\"choices\":[{\"index\":0,\"delta\":{\"content\":\"a b\"},\"logprobs\":{\"content\":[{\"logprob\":-0.5},{\"logprob\":-0.25}]}}]}\n\
+            data: {\"choices\":[{\"index\":0,\"delta\":{},\"finish_reason\":\"stop\"},{\"index\":1,\"delta\":{},\"finish_reason\":\"length\"}]}\n\n\
+            data: {\"choices\":[],\"usage\":{\"prompt_tokens\":9,\"completion_tokens\":3}}\n\n\
+            data: [DONE]\n\n\
+            data: {\"ignored\": after done\n";
+        // Cut inside the two bytes of ü and inside a line.
+        let bytes = body.as_bytes();
+        let cut = body.find('ü').unwrap() + 1;
+        let (r, seen) = read_stream(
+            2,
+            &[&bytes[..cut], &bytes[cut..cut + 40], &bytes[cut + 40..]],
+        );
+        let r = r.unwrap();
+        assert_eq!(seen, vec![(1, "ü".to_owned()), (0, "a b".to_owned())]);
+        assert_eq!(r.choices[0].text, "a b");
+        assert_eq!(r.choices[0].logprobs, Some(vec![-0.5, -0.25]));
+        assert_eq!(r.choices[0].finish_reason.as_deref(), Some("stop"));
+        assert_eq!(r.choices[1].text, "ü");
+        assert_eq!(r.choices[1].logprobs, Some(vec![-2.0]));
+        assert_eq!(r.choices[1].finish_reason.as_deref(), Some("length"));
+        assert_eq!(r.usage.prompt_tokens, 9);
+        assert_eq!(r.usage.completion_tokens, 3);
+    }
+
+    #[test]
+    fn stream_endings_and_odd_events() {
+        // Broken off: transient.
+        let (r, seen) = read_stream(
+            1,
+            &[b"data: {\"choices\":[{\"delta\":{\"content\":\"par\"}}]}\n"],
+        );
+        assert!(matches!(r, Err(StreamError::Transient(_))), "{r:?}");
+        assert_eq!(seen, vec![(0, "par".to_owned())]);
+        // No [DONE] but every choice finished, last line without a newline: complete.
+        let (r, _) = read_stream(
+            1,
+            &[b"data: {\"choices\":[{\"text\":\"x\",\"finish_reason\":\"stop\"}]}"],
+        );
+        assert_eq!(r.unwrap().choices[0].text, "x");
+        // A malformed data line keeps its text.
+        let (r, _) = read_stream(1, &[b"data: {\"choices\": [oops\n\n"]);
+        match r {
+            Err(StreamError::Malformed { raw, .. }) => assert_eq!(raw, "{\"choices\": [oops"),
+            other => panic!("unexpected {other:?}"),
+        }
+        // An error event: transient.
+        let (r, _) = read_stream(1, &[b"data: {\"error\":{\"message\":\"overloaded\"}}\n\n"]);
+        assert!(
+            matches!(&r, Err(StreamError::Transient(m)) if m.contains("overloaded")),
+            "{r:?}"
+        );
+        // Choices at n and above are dropped; a gap below n is malformed.
+        let (r, seen) = read_stream(
+            1,
+            &[b"data: {\"choices\":[{\"index\":1,\"delta\":{\"content\":\"b\"}},{\"index\":0,\"delta\":{\"content\":\"a\"}}]}\n\ndata: [DONE]\n\n"],
+        );
+        assert_eq!(r.unwrap().choices.len(), 1);
+        assert_eq!(seen, vec![(0, "a".to_owned())]);
+        let (r, _) = read_stream(
+            3,
+            &[b"data: {\"choices\":[{\"index\":1,\"delta\":{\"content\":\"b\"}}]}\n\ndata: [DONE]\n\n"],
+        );
+        assert!(matches!(r, Err(StreamError::Malformed { .. })), "{r:?}");
+        // [DONE] with no choices at all is malformed, with the stream as raw text.
+        let (r, _) = read_stream(1, &[b"data: [DONE]\n\n"]);
+        assert!(
+            matches!(&r, Err(StreamError::Malformed { raw, .. }) if raw.contains("[DONE]")),
+            "{r:?}"
+        );
+        // A refusal stands in for missing content, and is reported.
+        let (r, seen) = read_stream(
+            1,
+            &[b"data: {\"choices\":[{\"delta\":{\"refusal\":\"no\"}}]}\ndata: [DONE]\n"],
+        );
+        assert_eq!(r.unwrap().choices[0].text, "no");
+        assert_eq!(seen, vec![(0, "no".to_owned())]);
     }
 
     #[test]

@@ -1,10 +1,14 @@
 //! The one entry point the pipeline calls: send, select, record.
+//!
+//! [`ModelRunner::run_streaming`] does the same while passing the model's text deltas on
+//! to a sink as they are generated; the record and the selection are those of
+//! [`ModelRunner::run_with`], made from the complete response.
 
 use std::sync::Arc;
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use crate::error::LlmError;
-use crate::model::{ChatModel, request_hash};
+use crate::model::{ChatModel, DeltaSink, request_hash};
 use crate::record::{CallRecord, Recorder};
 use crate::select::{Selected, Selection, SelectionReason, trimmed};
 use crate::types::{ChatRequest, ChatResponse};
@@ -69,6 +73,29 @@ impl ModelRunner {
         req: &ChatRequest,
         normalise: &(dyn Fn(&str) -> Option<String> + Sync),
     ) -> Result<Completion, LlmError> {
+        self.run_inner(req, normalise, None).await
+    }
+
+    /// Like [`Self::run_with`], but the model streams ([`ChatModel::chat_stream`]): each
+    /// sample's text reaches `sink` as it is generated, while selection, timing and the
+    /// pushed record are exactly those of [`Self::run_with`] (latency runs until the
+    /// complete response is back).
+    pub async fn run_streaming(
+        &self,
+        req: &ChatRequest,
+        normalise: &(dyn Fn(&str) -> Option<String> + Sync),
+        sink: DeltaSink<'_>,
+    ) -> Result<Completion, LlmError> {
+        self.run_inner(req, normalise, Some(sink)).await
+    }
+
+    /// The one implementation of a recorded call; `sink` says whether to stream.
+    async fn run_inner(
+        &self,
+        req: &ChatRequest,
+        normalise: &(dyn Fn(&str) -> Option<String> + Sync),
+        sink: Option<DeltaSink<'_>>,
+    ) -> Result<Completion, LlmError> {
         let id = self.model.id();
         let hash = request_hash(self.model.as_ref(), req)?;
         let start_unix_ms = SystemTime::now()
@@ -76,7 +103,10 @@ impl ModelRunner {
             .map(|d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX))
             .unwrap_or(0);
         let t0 = Instant::now();
-        let result = self.model.chat(req).await;
+        let result = match sink {
+            Some(sink) => self.model.chat_stream(req, sink).await,
+            None => self.model.chat(req).await,
+        };
         let latency_ms = u64::try_from(t0.elapsed().as_millis()).unwrap_or(u64::MAX);
         let mut record = CallRecord {
             stage: req.stage.clone(),
