@@ -7,6 +7,7 @@ use anyhow::Context;
 use step_eval::demo::{DEMO_INSTANCES, run_demo as demo};
 use step_eval::report::write_report;
 use step_eval::run::{EvalConfig, RunSummary};
+use step_planner::{Propagation, Schedule, StateText};
 
 /// `step eval` flags.
 #[derive(Debug, clap::Args)]
@@ -50,6 +51,18 @@ pub struct EvalArgs {
     /// Ablation: give STEP the ground-truth current state instead of estimating it.
     #[arg(long)]
     pub gt_state: bool,
+    /// The order of STEP's queries: sequential (the paper's), concurrent, pipelined or
+    /// speculative. Time only: the results are identical.
+    #[arg(long, default_value = "concurrent")]
+    pub schedule: Schedule,
+    /// STEP's state propagation: two-step (the paper's), or the output-changing
+    /// extensions fused, batched, rule-guided.
+    #[arg(long, default_value = "two-step")]
+    pub propagation: Propagation,
+    /// How states are written in STEP's prompts and answers: json (the paper's) or
+    /// compact (an extension).
+    #[arg(long, default_value = "json")]
+    pub state_text: StateText,
     /// Print the run summary as JSON.
     #[arg(long)]
     pub json: bool,
@@ -130,6 +143,9 @@ impl EvalArgs {
             stop_after: None,
             gt_task: self.gt_task,
             gt_state: self.gt_state,
+            schedule: self.schedule,
+            propagation: self.propagation,
+            state_text: self.state_text,
             ..EvalConfig::new(self.dataset.clone(), self.out.clone())
         }
     }

@@ -11,7 +11,8 @@ use step_llm::{
     StepConfig, process_env,
 };
 use step_planner::{
-    ExamplePool, HandOver, Method, PipelineConfig, PlanResult, Planner, SimProfile,
+    ExamplePool, HandOver, Method, PipelineConfig, PlanResult, Planner, Propagation, Schedule,
+    SimProfile, StateText,
 };
 use step_sim::dataset::Dataset;
 use step_world::{State, StepAction, TaskSet};
@@ -51,6 +52,18 @@ pub struct PlanArgs {
     /// Maximum rollouts.
     #[arg(long, default_value_t = 3)]
     rollouts: u32,
+    /// The order of STEP's queries: sequential (the paper's), concurrent, pipelined or
+    /// speculative. Time only: the plan is the same.
+    #[arg(long, default_value = "concurrent")]
+    schedule: Schedule,
+    /// STEP's state propagation: two-step (the paper's), or the output-changing
+    /// extensions fused, batched, rule-guided.
+    #[arg(long, default_value = "two-step")]
+    propagation: Propagation,
+    /// How states are written in STEP's prompts and answers: json (the paper's) or
+    /// compact (an extension).
+    #[arg(long, default_value = "json")]
+    state_text: StateText,
     /// Seed of the simulated model.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -105,6 +118,9 @@ pub fn run(args: &PlanArgs) -> Result<i32> {
     let recorder = Recorder::new();
     let config = PipelineConfig {
         max_rollouts: args.rollouts,
+        schedule: args.schedule,
+        propagation: args.propagation,
+        state_text: args.state_text,
         ..PipelineConfig::default()
     };
     let step_config = StepConfig::discover(args.config.as_deref())?;

@@ -83,6 +83,48 @@ fn plan_on_a_dataset_instance_with_sim_oracle_and_the_baseline() {
     ]);
     let w: serde_json::Value = serde_json::from_slice(&again.stdout).unwrap();
     assert_eq!(v["result"], w["result"]);
+    // The schedule changes no plan; an output-changing mode is named in the options.
+    let plan_with = |extra: &[&str]| {
+        let mut args = vec![
+            "plan",
+            "--dataset",
+            d,
+            "--instance",
+            "0005",
+            "--completion",
+            "50",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        let out = step(&args);
+        assert!(
+            out.status.code() == Some(0) || out.status.code() == Some(1),
+            "{}",
+            text(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let seq = plan_with(&["--schedule", "sequential"]);
+    assert_eq!(v["result"], seq["result"]);
+    let fast = plan_with(&["--propagation", "rule-guided", "--state-text", "compact"]);
+    assert_eq!(fast["result"]["options"]["propagation"], "rule-guided");
+    assert_eq!(fast["result"]["options"]["state_text"], "compact");
+    assert!(v["result"]["options"].get("propagation").is_none());
+    let bad = step(&[
+        "plan",
+        "--dataset",
+        d,
+        "--instance",
+        "0005",
+        "--propagation",
+        "psychic",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(
+        text(&bad.stderr).contains("two-step, fused, batched or rule-guided"),
+        "{}",
+        text(&bad.stderr)
+    );
 
     let out = step(&[
         "plan",

@@ -610,7 +610,8 @@ fn build(rows: &[Row], run: &str) -> Report {
     }
 }
 
-/// Notes from the run's stored configuration: the ground-truth ablations.
+/// Notes from the run's stored configuration: the ground-truth ablations and the
+/// output-changing propagation modes.
 fn config_notes(conn: &Connection) -> Vec<String> {
     let stored: Option<String> = conn
         .query_row(
@@ -628,6 +629,12 @@ fn config_notes(conn: &Connection) -> Vec<String> {
     }
     if cfg.get("gt_state") == Some(&Value::Bool(true)) {
         notes.push("Ablation: STEP was given the ground-truth current state (--gt-state); current-state error is 0 by construction.".to_string());
+    }
+    if let Some(Value::String(mode)) = cfg.get("propagation") {
+        notes.push(format!("Extension: STEP's state propagation was `{mode}` (--propagation), not the paper's two-step propagation."));
+    }
+    if let Some(Value::String(text)) = cfg.get("state_text") {
+        notes.push(format!("Extension: STEP's states were written in the `{text}` form (--state-text), not the paper's JSON."));
     }
     notes
 }

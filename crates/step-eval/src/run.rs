@@ -30,7 +30,8 @@ use step_llm::{
     Selection, StepConfig, insert_calls, process_env, summarise,
 };
 use step_planner::{
-    ExamplePool, Method, ORACLE_LABEL, PipelineConfig, PlanResult, Planner, SimProfile,
+    ExamplePool, Method, ORACLE_LABEL, PipelineConfig, PlanResult, Planner, Propagation, Schedule,
+    SimProfile, StateText,
 };
 use step_sim::dataset::{Dataset, Instance};
 use step_world::TaskSet;
@@ -84,6 +85,12 @@ pub struct EvalConfig {
     pub gt_task: bool,
     /// Ablation: give STEP the ground-truth current state (`--gt-state`).
     pub gt_state: bool,
+    /// The order of STEP's queries (time only; results are identical).
+    pub schedule: Schedule,
+    /// STEP's propagation mode (`--propagation`; output-changing unless two-step).
+    pub propagation: Propagation,
+    /// How states are written in STEP's prompts and answers (`--state-text`).
+    pub state_text: StateText,
 }
 
 impl EvalConfig {
@@ -105,6 +112,9 @@ impl EvalConfig {
             stop_after: None,
             gt_task: false,
             gt_state: false,
+            schedule: Schedule::default(),
+            propagation: Propagation::default(),
+            state_text: StateText::default(),
         }
     }
 
@@ -292,7 +302,7 @@ fn file_hash(path: &Path) -> Result<String, EvalError> {
 fn fingerprint(config: &EvalConfig) -> Result<BTreeMap<String, serde_json::Value>, EvalError> {
     use serde_json::json;
     let ds = &config.dataset;
-    Ok(BTreeMap::from([
+    let mut f = BTreeMap::from([
         (
             "dataset".into(),
             json!(file_hash(&ds.join(step_sim::dataset::INSTANCES_FILE))?),
@@ -310,7 +320,16 @@ fn fingerprint(config: &EvalConfig) -> Result<BTreeMap<String, serde_json::Value
         ("sample".into(), json!(config.sample)),
         ("seed".into(), json!(config.seed)),
         ("draws".into(), json!(config.draws)),
-    ]))
+    ]);
+    // The output-changing modes are named only when on, so runs of the paper's method
+    // made before they existed still resume.
+    if config.propagation != Propagation::TwoStep {
+        f.insert("propagation".into(), json!(config.propagation.to_string()));
+    }
+    if config.state_text != StateText::Json {
+        f.insert("state_text".into(), json!(config.state_text.to_string()));
+    }
+    Ok(f)
 }
 
 fn create_tables(conn: &Connection) -> rusqlite::Result<()> {
@@ -415,6 +434,9 @@ struct Ctx {
     draws: u32,
     gt_task: bool,
     gt_state: bool,
+    schedule: Schedule,
+    propagation: Propagation,
+    state_text: StateText,
 }
 
 /// What one unit produced.
@@ -474,6 +496,9 @@ async fn run_unit(ctx: Arc<Ctx>, unit: Unit) -> Outcome {
         max_rollouts: out.unit.rollouts.max(1),
         given_task: ctx.gt_task,
         given_state: ctx.gt_state,
+        schedule: ctx.schedule,
+        propagation: ctx.propagation,
+        state_text: ctx.state_text,
         ..PipelineConfig::default()
     };
     let planner = match out.unit.model.as_str() {
@@ -739,6 +764,9 @@ pub async fn run_eval(config: &EvalConfig) -> Result<RunSummary, EvalError> {
         draws: config.draws,
         gt_task: config.gt_task,
         gt_state: config.gt_state,
+        schedule: config.schedule,
+        propagation: config.propagation,
+        state_text: config.state_text,
     });
 
     let bar = if config.progress {
