@@ -35,6 +35,7 @@ pub mod prompts;
 mod result;
 pub mod rollout;
 pub mod sim;
+pub mod stream;
 
 pub use error::{ParseError, PlannerError};
 pub use input::{Example, ExamplePool, GroundTruth, HandOver};

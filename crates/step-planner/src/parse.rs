@@ -331,21 +331,31 @@ fn strip_marker(line: &str) -> &str {
     t
 }
 
+/// One line of an action list: None for a line that is skipped (blank, a code fence, a
+/// heading), else the step or why the line is not one. [`parse_actions`] is this, line
+/// by line; a streamed answer is read with it as its lines complete.
+pub fn parse_action_line(line: &str) -> Option<Result<StepAction, step_world::WorldError>> {
+    let t = line.trim();
+    if t.is_empty() || t.starts_with("```") || t.starts_with('#') {
+        return None;
+    }
+    Some(strip_marker(t).parse())
+}
+
 /// The steps of an answer, one per line (see the module docs for what a line may be).
 pub fn parse_actions(raw: &str) -> Result<Vec<StepAction>, ParseError> {
     let mut out = Vec::new();
     for (i, line) in raw.lines().enumerate() {
-        let t = line.trim();
-        if t.is_empty() || t.starts_with("```") || t.starts_with('#') {
-            continue;
+        match parse_action_line(line) {
+            None => {}
+            Some(Ok(step)) => out.push(step),
+            Some(Err(e)) => {
+                return Err(ParseError::BadActions {
+                    message: format!("line {}: {e}", i + 1),
+                    raw: raw.to_string(),
+                });
+            }
         }
-        let step: StepAction = strip_marker(t)
-            .parse()
-            .map_err(|e| ParseError::BadActions {
-                message: format!("line {}: {e}", i + 1),
-                raw: raw.to_string(),
-            })?;
-        out.push(step);
     }
     Ok(out)
 }

@@ -16,23 +16,33 @@
 //! the task but no state, as soon as the task is known, alongside state estimation.
 //! [`Schedule::Speculative`] also sends the propagation queries of a whole rollout at
 //! once, along the states the world rules predict, and keeps each answer only where the
-//! model's own state matched the guess. [`Schedule::Sequential`] is the paper's
+//! model's own state matched the guess. [`Schedule::Streaming`] also streams the later
+//! rollouts' action predictions and starts propagating each step as soon as every sample
+//! has written it ([`crate::stream`]). [`Schedule::Sequential`] is the paper's
 //! one-call-at-a-time order. All give the same [`PlanResult`] for a model that answers
 //! the same request the same way (the `sim` model, a cache); only the time, and for the
-//! last two the number of calls, differ. Every query draws `n` samples and the runner's [`step_llm::Selection`]
+//! last three the number of calls, differ.
+//!
+//! [`Propagation`] and [`StateText`] are different: they change the queries, hence the
+//! outputs, are off by default (the paper's two-step propagation of JSON states), and
+//! are named in [`PlanResult::options`] when on. `fused` asks for the change and the
+//! state in one answer per action, `batched` for every action's change and state in one
+//! answer per rollout, `rule-guided` **\[ext\]** lets the world rules list the outcomes
+//! and asks the model only to pick one (no call when there is one; a rejected action is
+//! flagged without a call); `compact` writes states one line per block. Every query draws `n` samples and the runner's [`step_llm::Selection`]
 //! keeps one; an answer that fails validation is asked again (`reask` times) with the
 //! error appended to the conversation, then recorded as a [`StageFailure`] — never
 //! replaced by a default.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use futures_util::StreamExt;
 use futures_util::future::{BoxFuture, join_all};
-use futures_util::stream::FuturesOrdered;
+use futures_util::stream::FuturesUnordered;
 use serde::Serialize;
 use serde_json::json;
-use step_llm::{ChatRequest, Message, ModelRunner, Payload};
+use step_llm::{ChatRequest, Delta, DeltaSink, Message, ModelRunner, Payload};
 use step_world::rules::explain;
 use step_world::{BlockId, State, StepAction, Task, TaskSet, outcomes, schema};
 
@@ -46,6 +56,7 @@ use crate::prompts::Prompts;
 use crate::result::{PlanResult, RolloutTrace, StageFailure};
 use crate::rollout::{keep_until_first_min, params_between};
 use crate::sim::{SIM_ENDPOINT, SimPayload};
+use crate::stream::{AgreedSteps, Streamed};
 
 /// Stage labels (the `stage` of every request and call record).
 pub mod stage {
@@ -202,11 +213,25 @@ pub enum Schedule {
     /// Answers after a wrong guess are paid for and discarded; a rollout's propagation
     /// takes about two round trips when the guesses hold.
     Speculative,
+    /// [`Self::Speculative`], and the action predictions made during the rollouts are
+    /// streamed: as soon as every sample has completed the same next step
+    /// ([`crate::stream`]), that step's propagation is sent, along the guessed states,
+    /// while the model is still generating the later steps. (The first rollout's
+    /// prediction is made early, during state estimation, so there is no state to
+    /// propagate from while it streams.)
+    Streaming,
 }
 
 impl Schedule {
     fn early_prediction(self) -> bool {
-        matches!(self, Schedule::Pipelined | Schedule::Speculative)
+        matches!(
+            self,
+            Schedule::Pipelined | Schedule::Speculative | Schedule::Streaming
+        )
+    }
+
+    fn speculative(self) -> bool {
+        matches!(self, Schedule::Speculative | Schedule::Streaming)
     }
 }
 
@@ -217,6 +242,7 @@ impl std::fmt::Display for Schedule {
             Schedule::Concurrent => "concurrent",
             Schedule::Pipelined => "pipelined",
             Schedule::Speculative => "speculative",
+            Schedule::Streaming => "streaming",
         })
     }
 }
@@ -229,9 +255,10 @@ impl std::str::FromStr for Schedule {
             "concurrent" => Ok(Schedule::Concurrent),
             "pipelined" => Ok(Schedule::Pipelined),
             "speculative" => Ok(Schedule::Speculative),
+            "streaming" => Ok(Schedule::Streaming),
             other => Err(format!(
-                "unknown schedule `{other}` (expected sequential, concurrent, pipelined or \
-                 speculative)"
+                "unknown schedule `{other}` (expected sequential, concurrent, pipelined, \
+                 speculative or streaming)"
             )),
         }
     }
@@ -349,6 +376,9 @@ struct Ask<'a, T> {
     payload: SimPayload,
     schema: bool,
     parse: &'a (dyn Fn(&str) -> Result<T, ParseError> + Sync),
+    /// Streams the answer here as it is generated (each attempt starts with a
+    /// [`Delta::Restart`] after the first).
+    sink: Option<DeltaSink<'a>>,
 }
 
 impl Pipeline {
@@ -478,7 +508,7 @@ impl Pipeline {
                     let task = self.estimate_task(h).await;
                     let first = match &task {
                         Ok((Some(t), _)) if self.config.max_rollouts > 0 => {
-                            Some(self.predict_actions(h, t, &h.actions).await)
+                            Some(self.predict_actions(h, t, &h.actions, None).await)
                         }
                         _ => None,
                     };
@@ -514,7 +544,7 @@ impl Pipeline {
         out.failures.append(&mut f);
         let Some(task) = task else { return Ok(out) };
         out.task = Some(task.name.clone());
-        match self.predict_actions(h, task, &h.actions).await? {
+        match self.predict_actions(h, task, &h.actions, None).await? {
             Ok(steps) => {
                 out.params = vec![None; steps.len()];
                 out.steps = steps;
@@ -542,9 +572,17 @@ impl Pipeline {
             }
             // `first` is the prediction for the hand-over history, made early by the
             // pipelined schedule; it is exactly the request this iteration would send.
+            // Speculative schedules: propagations in flight or done, by request.
+            let mut prefetch = Prefetch::default();
             let prediction = match first.take() {
                 Some(p) => p,
-                None => self.predict_actions(h, task, &history).await?,
+                None if self.config.schedule == Schedule::Streaming
+                    && self.config.propagation != Propagation::Batched =>
+                {
+                    self.predict_streamed(h, task, &history, current, &mut prefetch)
+                        .await?
+                }
+                None => self.predict_actions(h, task, &history, None).await?,
             };
             let predicted = match prediction {
                 Ok(p) => p,
@@ -589,45 +627,36 @@ impl Pipeline {
             } else {
                 &predicted
             };
-            // Speculative schedule: the guessed propagations in flight, in action order,
-            // and the action index of the next one.
-            let mut guessed: Option<(usize, Speculation<'_>)> = None;
             for (j, action) in one_by_one.iter().enumerate() {
                 if self.config.early_stop && trace.d_t.last() == Some(&0) {
                     trace.stopped_early = j < predicted.len();
                     break;
                 }
                 let before = trace.states.last().copied().unwrap_or(current);
-                let answer = if self.config.schedule == Schedule::Speculative {
-                    let mut hit = None;
-                    // Checked before waiting: an answer about a wrong state is not awaited.
-                    if let Some((next, batch)) = guessed.as_mut()
-                        && *next == j
-                        && batch.states.front() == Some(&before)
-                    {
-                        *next += 1;
-                        batch.states.pop_front();
-                        if let Some((_, answer)) = batch.answers.next().await {
-                            hit = Some(answer);
-                        }
+                let answer = if self.config.schedule.speculative() {
+                    let key = PropKey {
+                        history: prop_history.clone(),
+                        state: before,
+                        action: *action,
+                    };
+                    if !prefetch.has(&key) {
+                        // A wrong guess or the end of the guessed path: drop what is in
+                        // flight and guess again from the model's state.
+                        prefetch.cancel_running();
+                        self.speculate(
+                            h,
+                            task,
+                            &prop_history,
+                            before,
+                            &predicted[j..],
+                            &mut prefetch,
+                        );
                     }
-                    match hit {
+                    match prefetch.take(&key).await {
                         Some(answer) => answer,
                         None => {
-                            // A wrong guess or the end of the guessed path: drop what is
-                            // in flight and guess again from the model's state.
-                            let mut batch =
-                                self.speculate(h, task, &prop_history, before, &predicted[j..]);
-                            batch.states.pop_front();
-                            let first = batch.answers.next().await;
-                            guessed = Some((j + 1, batch));
-                            match first {
-                                Some((_, answer)) => answer,
-                                None => {
-                                    self.propagate(h, task, &prop_history, &before, action)
-                                        .await
-                                }
-                            }
+                            self.propagate(h, task, &prop_history, &before, action)
+                                .await
                         }
                     }
                 } else {
@@ -683,11 +712,11 @@ impl Pipeline {
         Ok(())
     }
 
-    /// Propagation of `actions` from `state`, all in flight at once, along the states
-    /// the rules predict; the answers come out in action order, each with the state it
-    /// was asked about. The guessed path ends where the rules give no outcome or, with
-    /// early stop, at the first guessed state at the goal (the sequential loop does not
-    /// propagate from there; `state` itself is not one, the loop checked it).
+    /// Propagation of `actions` from `state`, all put in flight at once in `prefetch`,
+    /// along the states the rules predict. The guessed path ends where the rules give no
+    /// outcome or, with early stop, at the first guessed state at the goal (the
+    /// sequential loop does not propagate from there; `state` itself is not one, the
+    /// loop checked it).
     fn speculate<'a>(
         &'a self,
         h: &'a HandOver,
@@ -695,30 +724,90 @@ impl Pipeline {
         history: &[StepAction],
         state: State,
         actions: &[StepAction],
-    ) -> Speculation<'a> {
-        let mut batch = Speculation {
-            states: VecDeque::new(),
-            answers: FuturesOrdered::new(),
-        };
-        let mut hist = history.to_vec();
-        let mut at = Some(state);
+        prefetch: &mut Prefetch<'a>,
+    ) {
+        let mut guess = Guess::new(history, state);
         for action in actions.iter().copied() {
-            let Some(s) = at else { break };
-            if self.config.early_stop && task.distance(&s) == 0 && hist.len() > history.len() {
+            if !self.guess_next(h, task, &mut guess, action, prefetch) {
                 break;
             }
-            let asked = hist.clone();
-            batch.states.push_back(s);
-            batch.answers.push_back(Box::pin(async move {
-                let answer = self.propagate(h, task, &asked, &s, &action).await;
-                (s, answer)
-            }));
-            hist.push(action);
-            // The rules' guess of the model's next state: the outcome an optimal builder
-            // of the task would pick, the same rule the simulated model follows.
-            at = crate::sim::best_outcome(task, &s, &action);
         }
-        batch
+    }
+
+    /// Puts the propagation of `action` from the guessed state in flight and advances
+    /// the guess by the rules; false once the guessed path has ended.
+    fn guess_next<'a>(
+        &'a self,
+        h: &'a HandOver,
+        task: &'a Task,
+        guess: &mut Guess,
+        action: StepAction,
+        prefetch: &mut Prefetch<'a>,
+    ) -> bool {
+        let Some(s) = guess.at else { return false };
+        if self.config.early_stop && task.distance(&s) == 0 && guess.history.len() > guess.start {
+            guess.at = None;
+            return false;
+        }
+        let asked = guess.history.clone();
+        let key = PropKey {
+            history: asked.clone(),
+            state: s,
+            action,
+        };
+        prefetch.start(
+            key,
+            Box::pin(async move { self.propagate(h, task, &asked, &s, &action).await }),
+        );
+        guess.history.push(action);
+        // The rules' guess of the model's next state: the outcome an optimal builder of
+        // the task would pick, the same rule the simulated model follows.
+        guess.at = crate::sim::best_outcome(task, &s, &action);
+        true
+    }
+
+    /// An action prediction whose steps start propagating (into `prefetch`, along the
+    /// guessed states from `state`) while it is still being generated.
+    async fn predict_streamed<'a>(
+        &'a self,
+        h: &'a HandOver,
+        task: &'a Task,
+        history: &[StepAction],
+        state: State,
+        prefetch: &mut Prefetch<'a>,
+    ) -> Result<Result<Vec<StepAction>, StageFailure>, PlannerError> {
+        use std::future::Future;
+        use std::task::Poll;
+        let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+        let agreed = AgreedSteps::new(usize::try_from(self.config.n).unwrap_or(1), tx);
+        let sink = move |d: Delta<'_>| agreed.push(d);
+        let prediction = self.predict_actions(h, task, history, Some(&sink));
+        let mut prediction = std::pin::pin!(prediction);
+        let mut guess = Guess::new(history, state);
+        enum Event<T> {
+            Done(T),
+            Announced(Streamed),
+        }
+        loop {
+            let event = std::future::poll_fn(|cx| {
+                if let Poll::Ready(p) = prediction.as_mut().poll(cx) {
+                    return Poll::Ready(Event::Done(p));
+                }
+                prefetch.poll_running(cx);
+                match rx.poll_recv(cx) {
+                    Poll::Ready(Some(m)) => Poll::Ready(Event::Announced(m)),
+                    _ => Poll::Pending,
+                }
+            })
+            .await;
+            match event {
+                Event::Done(p) => return p,
+                Event::Announced(Streamed::Restart) => guess = Guess::new(history, state),
+                Event::Announced(Streamed::Step(step)) => {
+                    self.guess_next(h, task, &mut guess, step, prefetch);
+                }
+            }
+        }
     }
 
     // ---- stages ------------------------------------------------------------------
@@ -764,6 +853,7 @@ impl Pipeline {
                 },
                 schema: false,
                 parse: &parse,
+                sink: None,
             })
             .await;
         Ok(match answer {
@@ -805,6 +895,7 @@ impl Pipeline {
                 },
                 schema: false,
                 parse: &parse_text,
+                sink: None,
             })
             .await
         {
@@ -827,12 +918,14 @@ impl Pipeline {
                 },
                 schema: false,
                 parse: &parse_text,
+                sink: None,
             }));
         }
         let answers = match self.config.schedule {
-            Schedule::Concurrent | Schedule::Pipelined | Schedule::Speculative => {
-                join_all(questions).await
-            }
+            Schedule::Concurrent
+            | Schedule::Pipelined
+            | Schedule::Speculative
+            | Schedule::Streaming => join_all(questions).await,
             Schedule::Sequential => {
                 let mut answers = Vec::with_capacity(questions.len());
                 for q in questions {
@@ -875,6 +968,7 @@ impl Pipeline {
                 },
                 schema: text == StateText::Json,
                 parse: &parse,
+                sink: None,
             })
             .await;
         Ok(match state {
@@ -889,6 +983,7 @@ impl Pipeline {
         h: &HandOver,
         task: &Task,
         history: &[StepAction],
+        sink: Option<DeltaSink<'_>>,
     ) -> Result<Result<Vec<StepAction>, StageFailure>, PlannerError> {
         let examples = self.pool.for_task(&task.name, self.config.action_examples);
         let ctx = json!({
@@ -922,6 +1017,7 @@ impl Pipeline {
                 },
                 schema: false,
                 parse: &parse,
+                sink,
             })
             .await)
     }
@@ -1001,6 +1097,7 @@ impl Pipeline {
                 },
                 schema: false,
                 parse: &parse_text,
+                sink: None,
             })
             .await
         {
@@ -1028,6 +1125,7 @@ impl Pipeline {
                 },
                 schema: text == StateText::Json,
                 parse: &parse,
+                sink: None,
             })
             .await;
         Ok(next.map(|state| Propagated {
@@ -1069,6 +1167,7 @@ impl Pipeline {
                 // The answer is text around a state: no JSON schema.
                 schema: false,
                 parse: &parse,
+                sink: None,
             })
             .await;
         Ok(answer.map(|(description, state)| Propagated {
@@ -1135,6 +1234,7 @@ impl Pipeline {
                         },
                         schema: false,
                         parse: &parse,
+                        sink: None,
                     })
                     .await;
                 match answer {
@@ -1188,6 +1288,7 @@ impl Pipeline {
                 },
                 schema: false,
                 parse: &parse,
+                sink: None,
             })
             .await;
         Ok(answer.map(|list| {
@@ -1226,7 +1327,16 @@ impl Pipeline {
             }
             let parse = q.parse;
             let normalise = |t: &str| parse(t).ok().and_then(|v| serde_json::to_string(&v).ok());
-            let completion = match self.runner.run_with(&req, &normalise).await {
+            let sent = match q.sink {
+                Some(sink) => {
+                    if attempts > 1 {
+                        sink(Delta::Restart);
+                    }
+                    self.runner.run_streaming(&req, &normalise, sink).await
+                }
+                None => self.runner.run_with(&req, &normalise).await,
+            };
+            let completion = match sent {
                 Ok(c) => c,
                 Err(e) => {
                     return Err(StageFailure {
@@ -1281,22 +1391,104 @@ struct Propagated {
     rejected: bool,
 }
 
-/// A speculative propagation: the state it was asked about, and the answer.
-type Guessed = (
-    State,
-    Result<Result<Propagated, StageFailure>, PlannerError>,
-);
-
 /// Transitions per batched-propagation example.
 const BATCH_EXAMPLE_STEPS: usize = 3;
 
-/// Speculative propagations in flight, yielding in action order, with the states they
-/// were asked about (not yet consumed). Dropping it cancels the calls still running:
-/// they leave no call record (a real endpoint may still bill them).
-struct Speculation<'a> {
-    states: VecDeque<State>,
-    answers: FuturesOrdered<BoxFuture<'a, Guessed>>,
+/// A propagation request: exactly what [`Pipeline::propagate`] is asked.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct PropKey {
+    history: Vec<StepAction>,
+    state: State,
+    action: StepAction,
 }
+
+/// Where a guessed propagation path is: the history so far and the guessed state (None
+/// once the path has ended).
+struct Guess {
+    start: usize,
+    history: Vec<StepAction>,
+    at: Option<State>,
+}
+
+impl Guess {
+    fn new(history: &[StepAction], state: State) -> Self {
+        Self {
+            start: history.len(),
+            history: history.to_vec(),
+            at: Some(state),
+        }
+    }
+}
+
+enum Slot {
+    Running,
+    Done(Answer),
+}
+
+/// Propagations put in flight before the loop asks for them (speculative and streaming
+/// schedules), by request. The loop takes an answer only for the request it would send
+/// itself, so a prefetched answer is never used for anything else. Dropping it, or
+/// [`Self::cancel_running`], cancels the calls still running: they leave no call record
+/// (a real endpoint may still bill them).
+#[derive(Default)]
+struct Prefetch<'a> {
+    slots: Vec<(PropKey, Slot)>,
+    running: FuturesUnordered<BoxFuture<'a, (PropKey, Answer)>>,
+}
+
+impl<'a> Prefetch<'a> {
+    fn has(&self, key: &PropKey) -> bool {
+        self.slots.iter().any(|(k, _)| k == key)
+    }
+
+    /// Puts `answer` in flight for `key`, unless it already is.
+    fn start(&mut self, key: PropKey, answer: BoxFuture<'a, Answer>) {
+        if self.has(&key) {
+            return;
+        }
+        self.slots.push((key.clone(), Slot::Running));
+        self.running
+            .push(Box::pin(async move { (key, answer.await) }));
+    }
+
+    /// Cancels what is still running (finished answers stay).
+    fn cancel_running(&mut self) {
+        self.running = FuturesUnordered::new();
+        self.slots.retain(|(_, s)| matches!(s, Slot::Done(_)));
+    }
+
+    fn finish(&mut self, key: PropKey, answer: Answer) {
+        if let Some((_, slot)) = self.slots.iter_mut().find(|(k, _)| *k == key) {
+            *slot = Slot::Done(answer);
+        }
+    }
+
+    /// Drives the running calls; stores those that finish.
+    fn poll_running(&mut self, cx: &mut std::task::Context<'_>) {
+        while let std::task::Poll::Ready(Some((key, answer))) = self.running.poll_next_unpin(cx) {
+            self.finish(key, answer);
+        }
+    }
+
+    /// The answer for `key`, waiting for it if it is running; None if it was never
+    /// started (or was cancelled).
+    async fn take(&mut self, key: &PropKey) -> Option<Answer> {
+        loop {
+            let i = self.slots.iter().position(|(k, _)| k == key)?;
+            if matches!(self.slots.get(i), Some((_, Slot::Done(_)))) {
+                return match self.slots.remove(i).1 {
+                    Slot::Done(a) => Some(a),
+                    Slot::Running => None,
+                };
+            }
+            let (k, a) = self.running.next().await?;
+            self.finish(k, a);
+        }
+    }
+}
+
+/// The outcome of one propagation query.
+type Answer = Result<Result<Propagated, StageFailure>, PlannerError>;
 
 fn texts(steps: &[StepAction]) -> Vec<String> {
     steps.iter().map(ToString::to_string).collect()

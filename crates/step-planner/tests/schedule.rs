@@ -107,13 +107,18 @@ async fn check_all_schedules(seed: u64, profile: &SimProfile) -> usize {
         assert!(dropped <= 2, "{what}");
         unused += dropped;
         assert_eq!(rs, rp, "{what}");
-        let spec = run(sim(seed, profile.clone(), None), &h, Schedule::Speculative).await;
-        assert_eq!(seq.json, spec.json, "{what}");
-        let rspec = requests(&spec.records);
-        for (stage, hashes) in &rs {
-            let sent = rspec.get(stage).cloned().unwrap_or_default();
-            for x in hashes {
-                assert!(sent.contains(x), "{what}: {stage} request not sent");
+        for schedule in [Schedule::Speculative, Schedule::Streaming] {
+            let spec = run(sim(seed, profile.clone(), None), &h, schedule).await;
+            assert_eq!(seq.json, spec.json, "{what}, {schedule}");
+            let rspec = requests(&spec.records);
+            for (stage, hashes) in &rs {
+                let sent = rspec.get(stage).cloned().unwrap_or_default();
+                for x in hashes {
+                    assert!(
+                        sent.contains(x),
+                        "{what}, {schedule}: {stage} request not sent"
+                    );
+                }
             }
         }
     }
@@ -174,7 +179,7 @@ async fn sequential_sends_one_call_at_a_time_in_the_papers_order() {
 async fn each_schedule_is_shorter_behind_the_latency_model() {
     let ts = tasks();
     let gpt_4o = LatencyProfile::gpt_4o();
-    let mut total = [Duration::ZERO; 4];
+    let mut total = [Duration::ZERO; 5];
     for (task, k) in CASES {
         let h = handover(&ts, task, k);
         let what = format!("{task} at {k}");
@@ -183,6 +188,10 @@ async fn each_schedule_is_shorter_behind_the_latency_model() {
         let con = run(model(), &h, Schedule::Concurrent).await;
         let pip = run(model(), &h, Schedule::Pipelined).await;
         let spec = run(model(), &h, Schedule::Speculative).await;
+        let stream = run(model(), &h, Schedule::Streaming).await;
+        assert_eq!(seq.json, stream.json, "{what}");
+        assert!(stream.virtual_time <= spec.virtual_time, "{what}");
+        total[4] += stream.virtual_time;
         assert_eq!(seq.json, con.json, "{what}");
         assert_eq!(seq.json, pip.json, "{what}");
         assert_eq!(seq.json, spec.json, "{what}");
@@ -203,11 +212,13 @@ async fn each_schedule_is_shorter_behind_the_latency_model() {
     }
     let ratio = |a: Duration| a.as_secs_f64() / total[0].as_secs_f64();
     eprintln!(
-        "vs sequential ({:?}): concurrent {:.3}, pipelined {:.3}, speculative {:.3}",
+        "vs sequential ({:?}): concurrent {:.3}, pipelined {:.3}, speculative {:.3}, \
+         streaming {:.3}",
         total[0],
         ratio(total[1]),
         ratio(total[2]),
-        ratio(total[3])
+        ratio(total[3]),
+        ratio(total[4])
     );
     // Deterministic (virtual time, seeded model): the measured ratios are 0.855, 0.811
     // and 0.465.
@@ -227,6 +238,7 @@ fn schedules_parse_and_print_and_default_to_concurrent() {
         Schedule::Concurrent,
         Schedule::Pipelined,
         Schedule::Speculative,
+        Schedule::Streaming,
     ] {
         assert_eq!(s.to_string().parse::<Schedule>(), Ok(s));
     }
@@ -239,4 +251,100 @@ fn schedules_parse_and_print_and_default_to_concurrent() {
         PipelineConfig::default(),
     );
     assert!(!p.options("step").contains_key("schedule"));
+}
+
+/// Records each call's stage and virtual start and end (the call records hold wall time).
+struct Timed {
+    inner: Arc<dyn ChatModel>,
+    spans: std::sync::Mutex<Vec<(String, tokio::time::Instant, tokio::time::Instant)>>,
+}
+
+#[step_llm::async_trait]
+impl ChatModel for Timed {
+    async fn chat(
+        &self,
+        req: &step_llm::ChatRequest,
+    ) -> Result<step_llm::ChatResponse, step_llm::LlmError> {
+        let t0 = tokio::time::Instant::now();
+        let r = self.inner.chat(req).await;
+        let span = (req.stage.clone(), t0, tokio::time::Instant::now());
+        self.spans.lock().unwrap().push(span);
+        r
+    }
+    async fn chat_stream(
+        &self,
+        req: &step_llm::ChatRequest,
+        sink: step_llm::DeltaSink<'_>,
+    ) -> Result<step_llm::ChatResponse, step_llm::LlmError> {
+        let t0 = tokio::time::Instant::now();
+        let r = self.inner.chat_stream(req, sink).await;
+        let span = (req.stage.clone(), t0, tokio::time::Instant::now());
+        self.spans.lock().unwrap().push(span);
+        r
+    }
+    fn capabilities(&self) -> step_llm::Capabilities {
+        self.inner.capabilities()
+    }
+    fn id(&self) -> step_llm::ModelId {
+        self.inner.id()
+    }
+}
+
+/// Streaming: a rollout's propagation starts while its action prediction is still being
+/// generated, and the plans stay identical. A profile whose propagated states drift
+/// often (so later rollouts happen) and whose samples agree (so lines are announced).
+#[tokio::test(start_paused = true)]
+async fn streaming_starts_propagation_before_the_prediction_ends() {
+    let ts = tasks();
+    let drifting = SimProfile {
+        drift: 0.3,
+        variation: 0.0,
+        malformed: 0.0,
+        ..SimProfile::default()
+    };
+    let gpt_4o = LatencyProfile::gpt_4o();
+    let mut overlaps = [0usize; 2];
+    let mut totals = [Duration::ZERO; 2];
+    for (task, k) in CASES {
+        let h = handover(&ts, task, k);
+        let what = format!("{task} at {k}");
+        let mut plans = Vec::new();
+        for (i, schedule) in [Schedule::Speculative, Schedule::Streaming]
+            .into_iter()
+            .enumerate()
+        {
+            let timed = Arc::new(Timed {
+                inner: sim(11, drifting.clone(), Some(gpt_4o)),
+                spans: Default::default(),
+            });
+            let r = run(timed.clone(), &h, schedule).await;
+            plans.push(r.json);
+            totals[i] += r.virtual_time;
+            let spans = timed.spans.lock().unwrap().clone();
+            for (stage, start, end) in &spans {
+                if stage != "action_prediction" {
+                    continue;
+                }
+                // propagations that started while this prediction was generated
+                overlaps[i] += spans
+                    .iter()
+                    .filter(|(s, b, _)| s.starts_with("propagation") && b > start && b < end)
+                    .count();
+            }
+        }
+        assert_eq!(plans[0], plans[1], "{what}");
+    }
+    eprintln!(
+        "streaming/speculative: {:.3}; propagations started during a prediction: {} \
+         speculative, {} streaming",
+        totals[1].as_secs_f64() / totals[0].as_secs_f64(),
+        overlaps[0],
+        overlaps[1]
+    );
+    assert_eq!(
+        overlaps[0], 0,
+        "without streaming nothing overlaps a later prediction"
+    );
+    assert!(overlaps[1] > 0);
+    assert!(totals[1] < totals[0]);
 }
