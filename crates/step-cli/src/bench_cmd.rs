@@ -1,24 +1,30 @@
-//! `step bench latency`: how long STEP takes per hand-over against the baseline, and how
-//! much of that each schedule saves, with the simulated model behind the latency model
-//! (GPT-4o-like delays, real sleeps) so the figures measure the schedule.
+//! `step bench latency`: how long STEP takes per hand-over against the baseline, how
+//! much of that each schedule and each output-changing mode saves, and what the modes
+//! cost in quality, with the simulated model behind the latency model (GPT-4o-like
+//! delays, real sleeps) so the figures measure the schedule.
 //!
-//! Modes, each run over the same hand-overs one instance after another: the baseline,
-//! and STEP under each [`Schedule`]: the paper's sequential one, concurrent, pipelined
-//! and speculative (all give the same plans). A second pass without any delay measures
-//! the local overhead per call (prompt rendering, parsing, `d_T`, rules, the simulated
-//! answers themselves).
+//! Modes ([`MODES`]), each run over the same hand-overs one instance after another: the
+//! baseline; STEP under each [`Schedule`] with the paper's two-step JSON propagation (all
+//! give the same plans); and STEP under the streaming schedule with each
+//! output-changing [`Propagation`] and [`StateText`]. A second pass without any delay
+//! measures the local overhead per call (prompt rendering, parsing, `d_T`, rules, the
+//! simulated answers themselves) and scores every mode's plans with the evaluation's
+//! metrics on `--quality-instances` hand-overs: the quality side of each mode, on the
+//! simulated model.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result, bail};
+use step_eval::metrics::{Prediction, Truth, score};
 use step_llm::{
     CallRecord, ChatModel, LatencyModel, LatencyProfile, PriceTable, Recorder, Selection,
     critical_path_calls, summarise,
 };
 use step_planner::{
-    ExamplePool, HandOver, Method, PipelineConfig, Planner, Schedule, SimModel, SimProfile,
+    ExamplePool, HandOver, Method, PipelineConfig, PlanResult, Planner, Propagation, Schedule,
+    SimModel, SimProfile, StateText,
 };
 use step_sim::dataset::{Dataset, GenerateConfig, generate};
 use step_world::TaskSet;
@@ -29,6 +35,9 @@ pub struct BenchLatencyArgs {
     /// Hand-overs to time (the first evaluated instances of the dataset).
     #[arg(long, default_value_t = 6)]
     pub instances: usize,
+    /// Hand-overs to score each mode's plans on (without delay; at least `--instances`).
+    #[arg(long, default_value_t = 48)]
+    pub quality_instances: usize,
     /// Task completion (%) at which each instance is handed over.
     #[arg(long, default_value_t = 50)]
     pub completion: u32,
@@ -38,7 +47,7 @@ pub struct BenchLatencyArgs {
     /// Seed of the simulated model and of the generated dataset.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Use this dataset instead of generating a small one into a temporary directory.
+    /// Use this dataset instead of generating one into a temporary directory.
     #[arg(long)]
     pub dataset: Option<PathBuf>,
     /// Multiplies every simulated delay (1.0: GPT-4o-like; small values for quick checks).
@@ -53,62 +62,122 @@ pub struct BenchLatencyArgs {
     /// Rollouts per STEP run.
     #[arg(long, default_value_t = 3)]
     pub rollouts: u32,
+    /// Only these modes, comma-separated (default: all; see the table's first column).
+    #[arg(long, value_delimiter = ',')]
+    pub modes: Vec<String>,
 }
 
-/// One benchmarked mode.
+/// One benchmarked mode: a method and, for STEP, a schedule, a propagation and a state
+/// text.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Mode {
-    /// The AntGPT-style baseline.
-    Baseline,
-    /// STEP, the paper's one-call-at-a-time schedule.
-    StepSequential,
-    /// STEP, the concurrent schedule.
-    StepConcurrent,
-    /// STEP, the pipelined schedule (first action prediction alongside state estimation).
-    StepPipelined,
-    /// STEP, the speculative schedule (propagation along rule-guessed states, checked).
-    StepSpeculative,
+pub struct Mode {
+    /// The row label.
+    pub label: &'static str,
+    /// Baseline or STEP.
+    pub method: Method,
+    /// The order of the queries.
+    pub schedule: Schedule,
+    /// How states are propagated.
+    pub propagation: Propagation,
+    /// How states are written.
+    pub state_text: StateText,
 }
 
 impl Mode {
-    /// Every mode, in table order.
-    pub const ALL: [Mode; 5] = [
-        Mode::Baseline,
-        Mode::StepSequential,
-        Mode::StepConcurrent,
-        Mode::StepPipelined,
-        Mode::StepSpeculative,
-    ];
-
-    fn label(self) -> &'static str {
-        match self {
-            Mode::Baseline => "baseline",
-            Mode::StepSequential => "step-sequential",
-            Mode::StepConcurrent => "step-concurrent",
-            Mode::StepPipelined => "step-pipelined",
-            Mode::StepSpeculative => "step-speculative",
+    const fn step(
+        label: &'static str,
+        schedule: Schedule,
+        propagation: Propagation,
+        state_text: StateText,
+    ) -> Self {
+        Mode {
+            label,
+            method: Method::Step,
+            schedule,
+            propagation,
+            state_text,
         }
     }
 
-    fn method(self) -> Method {
-        match self {
-            Mode::Baseline => Method::Baseline,
-            Mode::StepSequential
-            | Mode::StepConcurrent
-            | Mode::StepPipelined
-            | Mode::StepSpeculative => Method::Step,
-        }
-    }
-
-    fn schedule(self) -> Schedule {
-        match self {
-            Mode::StepSequential => Schedule::Sequential,
-            Mode::Baseline | Mode::StepConcurrent => Schedule::Concurrent,
-            Mode::StepPipelined => Schedule::Pipelined,
-            Mode::StepSpeculative => Schedule::Speculative,
-        }
+    /// Whether this is the paper's method (two-step propagation of JSON states), in any
+    /// schedule.
+    pub fn paper_faithful(&self) -> bool {
+        self.method == Method::Step
+            && self.propagation == Propagation::TwoStep
+            && self.state_text == StateText::Json
     }
 }
+
+/// Every mode, in table order.
+pub const MODES: [Mode; 11] = [
+    Mode {
+        label: "baseline",
+        method: Method::Baseline,
+        schedule: Schedule::Concurrent,
+        propagation: Propagation::TwoStep,
+        state_text: StateText::Json,
+    },
+    Mode::step(
+        "step-sequential",
+        Schedule::Sequential,
+        Propagation::TwoStep,
+        StateText::Json,
+    ),
+    Mode::step(
+        "step-concurrent",
+        Schedule::Concurrent,
+        Propagation::TwoStep,
+        StateText::Json,
+    ),
+    Mode::step(
+        "step-pipelined",
+        Schedule::Pipelined,
+        Propagation::TwoStep,
+        StateText::Json,
+    ),
+    Mode::step(
+        "step-speculative",
+        Schedule::Speculative,
+        Propagation::TwoStep,
+        StateText::Json,
+    ),
+    Mode::step(
+        "step-streaming",
+        Schedule::Streaming,
+        Propagation::TwoStep,
+        StateText::Json,
+    ),
+    Mode::step(
+        "fused",
+        Schedule::Streaming,
+        Propagation::Fused,
+        StateText::Json,
+    ),
+    Mode::step(
+        "batched",
+        Schedule::Streaming,
+        Propagation::Batched,
+        StateText::Json,
+    ),
+    Mode::step(
+        "compact",
+        Schedule::Streaming,
+        Propagation::TwoStep,
+        StateText::Compact,
+    ),
+    Mode::step(
+        "rule-guided",
+        Schedule::Streaming,
+        Propagation::RuleGuided,
+        StateText::Json,
+    ),
+    Mode::step(
+        "rule-guided+compact",
+        Schedule::Streaming,
+        Propagation::RuleGuided,
+        StateText::Compact,
+    ),
+];
 
 /// The measurements of one hand-over in one mode.
 #[derive(Debug, Clone, PartialEq)]
@@ -141,6 +210,21 @@ impl Sample {
     }
 }
 
+/// The quality of one mode's plans: the evaluation's metrics, averaged over hand-overs.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Quality {
+    /// Hand-overs scored.
+    pub units: usize,
+    /// Mean executability, %.
+    pub executability: f64,
+    /// Mean final error (`d_T` of the executed plan's final state).
+    pub final_error: f64,
+    /// Mean LCS with the recorded remaining actions, %.
+    pub lcs: f64,
+    /// Mean plan length.
+    pub steps: f64,
+}
+
 /// Per-mode aggregates.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ModeStats {
@@ -160,6 +244,8 @@ pub struct ModeStats {
     pub tokens_in: f64,
     /// Mean output tokens per hand-over.
     pub tokens_out: f64,
+    /// The plans' quality (from the pass without delay).
+    pub quality: Quality,
 }
 
 /// Nearest-rank percentile `p` (0..=100) of `xs` (sorted here); 0 for no values.
@@ -175,7 +261,7 @@ pub fn percentile(xs: &[f64], p: f64) -> f64 {
 }
 
 /// Aggregates the samples of one mode.
-pub fn aggregate(mode: Mode, samples: &[Sample]) -> ModeStats {
+pub fn aggregate(mode: Mode, samples: &[Sample], quality: Quality) -> ModeStats {
     let secs: Vec<f64> = samples.iter().map(|s| s.wall.as_secs_f64()).collect();
     let n = samples.len().max(1) as f64;
     let mean = |f: &dyn Fn(&Sample) -> f64| samples.iter().map(f).sum::<f64>() / n;
@@ -188,42 +274,73 @@ pub fn aggregate(mode: Mode, samples: &[Sample]) -> ModeStats {
         calls: mean(&|s| s.calls as f64),
         tokens_in: mean(&|s| s.tokens_in as f64),
         tokens_out: mean(&|s| s.tokens_out as f64),
+        quality,
     }
 }
 
-/// The table printed by the command.
+/// The table printed by the command, with the ratios and the targets.
 pub fn render_table(stats: &[ModeStats]) -> String {
     let mut out = String::new();
     out.push_str(&format!(
-        "{:<16} {:>9} {:>9} {:>11} {:>9} {:>7} {:>10} {:>10}\n",
-        "mode", "median s", "p90 s", "chain calls", "crit. s", "calls", "tokens in", "tokens out"
+        "{:<20} {:>8} {:>7} {:>6} {:>7} {:>6} {:>9} {:>8} | {:>6} {:>6} {:>6} {:>5}\n",
+        "mode",
+        "median s",
+        "p90 s",
+        "chain",
+        "crit. s",
+        "calls",
+        "tok. in",
+        "tok. out",
+        "exec%",
+        "f.err",
+        "lcs%",
+        "steps"
     ));
     for s in stats {
+        let q = &s.quality;
         out.push_str(&format!(
-            "{:<16} {:>9.2} {:>9.2} {:>11.1} {:>9.2} {:>7.1} {:>10.0} {:>10.0}\n",
-            s.mode.label(),
+            "{:<20} {:>8.2} {:>7.2} {:>6.1} {:>7.2} {:>6.1} {:>9.0} {:>8.0} | {:>6.1} {:>6.2} {:>6.1} {:>5.1}\n",
+            s.mode.label,
             s.median_s,
             s.p90_s,
             s.chain_calls,
             s.critical_path_s,
             s.calls,
             s.tokens_in,
-            s.tokens_out
+            s.tokens_out,
+            q.executability,
+            q.final_error,
+            q.lcs,
+            q.steps
         ));
     }
-    let median = |m: Mode| stats.iter().find(|s| s.mode == m).map(|s| s.median_s);
-    let ratio = |a: Option<f64>, b: Option<f64>| match (a, b) {
-        (Some(a), Some(b)) if b > 0.0 => format!("{:.2}", a / b),
-        _ => "n/a".to_string(),
+    let median = |label: &str| {
+        stats
+            .iter()
+            .find(|s| s.mode.label == label)
+            .map(|s| s.median_s)
     };
-    let base = median(Mode::Baseline);
-    let seq = median(Mode::StepSequential);
+    let ratio = |a: Option<f64>, b: Option<f64>| match (a, b) {
+        (Some(a), Some(b)) if b > 0.0 => Some(a / b),
+        _ => None,
+    };
+    let show = |r: Option<f64>| r.map_or_else(|| "n/a".to_string(), |r| format!("{r:.2}"));
+    let base = median("baseline");
+    let seq = median("step-sequential");
     let mut to_base = Vec::new();
     let mut to_seq = Vec::new();
-    for m in Mode::ALL.into_iter().skip(1) {
-        to_base.push(format!("{} {}", m.label(), ratio(median(m), base)));
-        if m != Mode::StepSequential {
-            to_seq.push(format!("{} {}", m.label(), ratio(median(m), seq)));
+    for s in stats.iter().filter(|s| s.mode.method == Method::Step) {
+        to_base.push(format!(
+            "{} {}",
+            s.mode.label,
+            show(ratio(Some(s.median_s), base))
+        ));
+        if s.mode.label != "step-sequential" {
+            to_seq.push(format!(
+                "{} {}",
+                s.mode.label,
+                show(ratio(Some(s.median_s), seq))
+            ));
         }
     }
     out.push_str(&format!(
@@ -231,13 +348,43 @@ pub fn render_table(stats: &[ModeStats]) -> String {
         to_base.join(", "),
         to_seq.join(", ")
     ));
+    // The targets of issue 7: the best paper-faithful schedule ≤ 0.5 × sequential, the
+    // fastest mode ≤ 2 × baseline.
+    let verdict = |r: Option<f64>, target: f64| match r {
+        Some(r) if r <= target => format!("{r:.2} (target ≤ {target}: met)"),
+        Some(r) => format!("{r:.2} (target ≤ {target}: NOT met)"),
+        None => "n/a".to_string(),
+    };
+    let fastest = |pred: &dyn Fn(&Mode) -> bool| {
+        stats
+            .iter()
+            .filter(|s| pred(&s.mode) && s.mode.label != "step-sequential")
+            .min_by(|a, b| a.median_s.total_cmp(&b.median_s))
+    };
+    if let Some(f) = fastest(&|m: &Mode| m.paper_faithful()) {
+        out.push_str(&format!(
+            "paper-faithful: fastest schedule {} / sequential {}\n",
+            f.mode.label,
+            verdict(ratio(Some(f.median_s), seq), 0.5)
+        ));
+    }
+    if let Some(f) = fastest(&|m: &Mode| m.method == Method::Step) {
+        out.push_str(&format!(
+            "fastest STEP mode {} / baseline {}\n",
+            f.mode.label,
+            verdict(ratio(Some(f.median_s), base), 2.0)
+        ));
+    }
     out
 }
 
+/// The dataset and the hand-overs the modes run on.
 struct Inputs {
+    ds: Dataset,
     tasks: Arc<TaskSet>,
     pool: Arc<ExamplePool>,
-    hand_overs: Vec<HandOver>,
+    /// (instance id, k, hand-over), in dataset order.
+    hand_overs: Vec<(String, usize, HandOver)>,
 }
 
 /// A fresh directory under the system temp dir, removed on drop.
@@ -263,18 +410,20 @@ impl Drop for TempDir {
     }
 }
 
-fn load_inputs(a: &BenchLatencyArgs, dir: &Path) -> Result<Inputs> {
+fn load_inputs(a: &BenchLatencyArgs, dir: &Path, count: usize) -> Result<Inputs> {
     let ds = Dataset::load(dir).with_context(|| format!("{}", dir.display()))?;
     let pool = step_eval::handover::example_pool(&ds)?;
     let mut hand_overs = Vec::new();
     for inst in ds.evaluated() {
-        if hand_overs.len() >= a.instances {
+        if hand_overs.len() >= count {
             break;
         }
         if inst.len() < 2 {
             continue;
         }
-        hand_overs.push(step_eval::handover::hand_over(&ds, inst, a.completion)?);
+        let h = step_eval::handover::hand_over(&ds, inst, a.completion)?;
+        let k = h.actions.len();
+        hand_overs.push((inst.id.clone(), k, h));
     }
     if hand_overs.is_empty() {
         bail!("{}: no evaluated instance to hand over", dir.display());
@@ -282,6 +431,7 @@ fn load_inputs(a: &BenchLatencyArgs, dir: &Path) -> Result<Inputs> {
     Ok(Inputs {
         tasks: Arc::new(ds.tasks.clone()),
         pool: Arc::new(pool),
+        ds,
         hand_overs,
     })
 }
@@ -297,16 +447,19 @@ fn latency_profile(a: &BenchLatencyArgs) -> LatencyProfile {
     p.with_scale(a.latency_scale)
 }
 
-/// Runs every hand-over in `mode`, one after another, on `sim` behind `latency`.
+/// Runs the first `count` hand-overs in `mode`, one after another, on `sim` behind
+/// `latency`; the samples and the plans.
 fn run_mode(
     runtime: &tokio::runtime::Runtime,
     inputs: &Inputs,
     a: &BenchLatencyArgs,
     mode: Mode,
     latency: LatencyProfile,
-) -> Result<Vec<Sample>> {
+    count: usize,
+) -> Result<(Vec<Sample>, Vec<PlanResult>)> {
     let mut samples = Vec::new();
-    for h in &inputs.hand_overs {
+    let mut plans = Vec::new();
+    for (_, _, h) in inputs.hand_overs.iter().take(count) {
         let recorder = Recorder::new();
         let sim: Arc<dyn ChatModel> = Arc::new(SimModel::new(
             a.seed,
@@ -316,7 +469,9 @@ fn run_mode(
         let model: Arc<dyn ChatModel> = Arc::new(LatencyModel::new(sim, latency));
         let config = PipelineConfig {
             max_rollouts: a.rollouts,
-            schedule: mode.schedule(),
+            schedule: mode.schedule,
+            propagation: mode.propagation,
+            state_text: mode.state_text,
             ..PipelineConfig::default()
         };
         let planner = Planner::llm(
@@ -328,24 +483,92 @@ fn run_mode(
             config,
         )?;
         let started = Instant::now();
-        runtime.block_on(planner.run(mode.method(), h))?;
+        let plan = runtime.block_on(planner.run(mode.method, h))?;
         let wall = started.elapsed();
         samples.push(Sample::from_records(wall, &recorder.take()));
+        plans.push(plan);
     }
-    Ok(samples)
+    Ok((samples, plans))
+}
+
+/// The evaluation's metrics of `plans` (in hand-over order), averaged.
+fn quality(inputs: &Inputs, plans: &[PlanResult], seed: u64) -> Quality {
+    let mut q = Quality::default();
+    for ((id, k, _), plan) in inputs.hand_overs.iter().zip(plans) {
+        let Some(inst) = inputs.ds.get(id) else {
+            continue;
+        };
+        let (Some(current), Some(final_state), Some(tp)) = (
+            inst.state(*k),
+            inst.final_state(),
+            inst.possible_tasks_at(*k),
+        ) else {
+            continue;
+        };
+        let truth = Truth {
+            current,
+            final_state,
+            remaining: inst.remaining(*k),
+            possible_tasks: tp,
+        };
+        let pred = Prediction {
+            task: plan.task.as_deref(),
+            state: plan.state.as_ref(),
+            steps: &plan.steps,
+            params: &plan.params,
+        };
+        let m = score(&truth, &pred, seed, id, 5);
+        q.units += 1;
+        q.executability += m.executability;
+        q.final_error += m.final_error;
+        q.lcs += m.lcs;
+        q.steps += m.predicted as f64;
+    }
+    if q.units > 0 {
+        let n = q.units as f64;
+        q.executability /= n;
+        q.final_error /= n;
+        q.lcs /= n;
+        q.steps /= n;
+    }
+    q
+}
+
+/// The modes `--modes` names (all when empty); an unknown name is an error listing them.
+fn chosen_modes(names: &[String]) -> Result<Vec<Mode>> {
+    if names.is_empty() {
+        return Ok(MODES.to_vec());
+    }
+    let mut out = Vec::new();
+    for n in names {
+        let m = MODES
+            .iter()
+            .find(|m| m.label.eq_ignore_ascii_case(n.trim()))
+            .with_context(|| {
+                format!(
+                    "--modes: unknown mode `{n}` (known: {})",
+                    MODES.iter().map(|m| m.label).collect::<Vec<_>>().join(", ")
+                )
+            })?;
+        out.push(*m);
+    }
+    Ok(out)
 }
 
 /// Run `step bench latency`; returns the exit code.
 pub fn run_latency(a: &BenchLatencyArgs) -> Result<i32> {
     if a.model != "sim" {
         bail!(
-            "--model {}: only `sim` is supported (the latency model stands in for the endpoint)",
+            "--model {}: only `sim` is supported (the latency model stands in for the endpoint); \
+             on a real model compare the modes with `step eval --model PROFILE --propagation …`",
             a.model
         );
     }
     if a.instances == 0 {
         bail!("--instances must be at least 1");
     }
+    let modes = chosen_modes(&a.modes)?;
+    let scored = a.quality_instances.max(a.instances);
     let _temp;
     let dir = match &a.dataset {
         Some(d) => d.clone(),
@@ -355,8 +578,8 @@ pub fn run_latency(a: &BenchLatencyArgs) -> Result<i32> {
             let config = GenerateConfig {
                 seed: a.seed,
                 // Enough for the evaluated instances plus an example pool (the first 4 of
-                // 19 operators).
-                instances: (a.instances * 2).max(40),
+                // 19 operators hold about a fifth of the instances).
+                instances: (scored * 3 / 2).max(40),
                 width: 320,
                 height: 240,
                 ..GenerateConfig::default()
@@ -366,38 +589,49 @@ pub fn run_latency(a: &BenchLatencyArgs) -> Result<i32> {
             dir
         }
     };
-    let inputs = load_inputs(a, &dir)?;
+    let inputs = load_inputs(a, &dir, scored)?;
+    let timed = a.instances.min(inputs.hand_overs.len());
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
     let latency = latency_profile(a);
     println!(
-        "step bench latency: {} hand-overs at {} %, model sim (seed {}) behind the latency \
-         model (base {} ms + {} ms/output token, scale {})",
-        inputs.hand_overs.len(),
+        "step bench latency: {timed} hand-overs timed at {} %, model sim (seed {}) behind the \
+         latency model (base {} ms + {} ms/output token, scale {}); quality on {} hand-overs \
+         (simulated model)",
         a.completion,
         a.seed,
         latency.base.as_millis(),
         latency.per_output_token.as_millis(),
-        latency.scale
+        latency.scale,
+        inputs.hand_overs.len()
     );
-    let mut stats = Vec::new();
-    for mode in Mode::ALL {
-        let samples = run_mode(&runtime, &inputs, a, mode, latency)?;
-        stats.push(aggregate(mode, &samples));
-    }
-    print!("{}", render_table(&stats));
-
-    // Local overhead: the same runs without any delay.
+    // Without delay first: the local overhead, and the quality of each mode's plans.
     let mut calls = 0usize;
     let mut wall = Duration::ZERO;
-    for mode in Mode::ALL {
-        for s in run_mode(&runtime, &inputs, a, mode, LatencyProfile::zero())? {
+    let mut qualities = Vec::new();
+    for mode in &modes {
+        let (samples, plans) = run_mode(
+            &runtime,
+            &inputs,
+            a,
+            *mode,
+            LatencyProfile::zero(),
+            inputs.hand_overs.len(),
+        )?;
+        for s in &samples {
             calls += s.calls;
             wall += s.wall;
         }
+        qualities.push(quality(&inputs, &plans, a.seed));
     }
+    let mut stats = Vec::new();
+    for (mode, q) in modes.iter().zip(qualities) {
+        let (samples, _) = run_mode(&runtime, &inputs, a, *mode, latency, timed)?;
+        stats.push(aggregate(*mode, &samples, q));
+    }
+    print!("{}", render_table(&stats));
     let per_call_ms = if calls == 0 {
         0.0
     } else {
@@ -430,8 +664,12 @@ mod tests {
         assert_eq!(percentile(&[], 50.0), 0.0);
     }
 
+    fn mode(label: &str) -> Mode {
+        *MODES.iter().find(|m| m.label == label).unwrap()
+    }
+
     #[test]
-    fn table_has_every_mode_and_the_ratios() {
+    fn table_has_every_mode_the_ratios_and_the_targets() {
         let s = |wall_ms: u64, calls: usize| Sample {
             wall: Duration::from_millis(wall_ms),
             calls,
@@ -440,31 +678,71 @@ mod tests {
             tokens_in: 100,
             tokens_out: 10,
         };
+        let q = Quality {
+            units: 2,
+            executability: 90.0,
+            final_error: 1.5,
+            lcs: 60.0,
+            steps: 7.0,
+        };
         let stats = vec![
-            aggregate(Mode::Baseline, &[s(1000, 2), s(1000, 2)]),
-            aggregate(Mode::StepSequential, &[s(8000, 20), s(8000, 20)]),
-            aggregate(Mode::StepConcurrent, &[s(4000, 20), s(4000, 20)]),
-            aggregate(Mode::StepPipelined, &[s(3000, 21), s(3000, 21)]),
-            aggregate(Mode::StepSpeculative, &[s(2000, 25), s(2000, 25)]),
+            aggregate(mode("baseline"), &[s(1000, 2), s(1000, 2)], q),
+            aggregate(mode("step-sequential"), &[s(8000, 20), s(8000, 20)], q),
+            aggregate(mode("step-concurrent"), &[s(4000, 20), s(4000, 20)], q),
+            aggregate(mode("step-speculative"), &[s(3000, 25), s(3000, 25)], q),
+            aggregate(mode("rule-guided"), &[s(2500, 10), s(2500, 10)], q),
         ];
         let t = render_table(&stats);
-        for m in Mode::ALL {
-            assert!(t.contains(m.label()), "{t}");
+        for m in [
+            "baseline",
+            "step-sequential",
+            "step-concurrent",
+            "rule-guided",
+        ] {
+            assert!(t.lines().any(|l| l.starts_with(m)), "{t}");
         }
+        assert!(
+            t.contains("|   90.0   1.50   60.0   7.0"),
+            "quality columns: {t}"
+        );
         assert!(t.contains("median / baseline: step-sequential 8.00"), "{t}");
         assert!(
-            t.contains(
-                "median / step-sequential: step-concurrent 0.50, step-pipelined 0.38, \
-                 step-speculative 0.25"
-            ),
+            t.contains("median / step-sequential: step-concurrent 0.50, step-speculative 0.38"),
             "{t}"
         );
+        assert!(
+            t.contains("fastest schedule step-speculative / sequential 0.38 (target ≤ 0.5: met)"),
+            "{t}"
+        );
+        assert!(
+            t.contains("fastest STEP mode rule-guided / baseline 2.50 (target ≤ 2: NOT met)"),
+            "{t}"
+        );
+    }
+
+    #[test]
+    fn modes_are_named_once_and_chosen_by_name() {
+        for (i, m) in MODES.iter().enumerate() {
+            assert!(MODES[..i].iter().all(|o| o.label != m.label && o != m));
+        }
+        assert_eq!(chosen_modes(&[]).unwrap().len(), MODES.len());
+        let two = chosen_modes(&["baseline".into(), "Rule-Guided".into()]).unwrap();
+        assert_eq!(two, vec![mode("baseline"), mode("rule-guided")]);
+        let e = chosen_modes(&["warp".into()]).unwrap_err().to_string();
+        assert!(
+            e.contains("warp") && e.contains("rule-guided+compact"),
+            "{e}"
+        );
+        assert!(mode("step-streaming").paper_faithful());
+        assert!(!mode("compact").paper_faithful());
+        assert!(!mode("baseline").paper_faithful());
     }
 
     #[test]
     fn runs_end_to_end_on_a_tiny_dataset_with_tiny_delays() {
         let a = BenchLatencyArgs {
             instances: 2,
+            quality_instances: 3,
             completion: 50,
             model: "sim".into(),
             seed: 1,
@@ -473,6 +751,7 @@ mod tests {
             latency_base_ms: None,
             latency_per_token_ms: None,
             rollouts: 1,
+            modes: vec!["baseline".into(), "rule-guided+compact".into()],
         };
         assert_eq!(run_latency(&a).unwrap(), 0);
         let bad = BenchLatencyArgs {
