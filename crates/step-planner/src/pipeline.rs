@@ -210,6 +210,8 @@ pub enum Schedule {
     /// answer is kept only if the state it was asked about is the state the model
     /// actually predicted, i.e. exactly the request the sequential schedule would send.
     /// From the first wrong guess on, the path is guessed again from the model's state.
+    /// The next rollout's action prediction is sent at the same time, for the history
+    /// the guessed states would keep (used only if the kept history is exactly that).
     /// Answers after a wrong guess are paid for and discarded; a rollout's propagation
     /// takes about two round trips when the guesses hold.
     Speculative,
@@ -566,15 +568,21 @@ impl Pipeline {
         let mut current = estimated;
         out.states.push(current);
         out.d_t.push(task.distance(&current));
-        for _ in 0..self.config.max_rollouts {
+        // Speculative schedules: queries in flight or done, by request, across rollouts.
+        let mut prefetch = Prefetch::default();
+        for rollout in 0..self.config.max_rollouts {
             if task.distance(&current) == 0 {
                 break;
             }
             // `first` is the prediction for the hand-over history, made early by the
             // pipelined schedule; it is exactly the request this iteration would send.
-            // Speculative schedules: propagations in flight or done, by request.
-            let mut prefetch = Prefetch::default();
-            let prediction = match first.take() {
+            // The previous rollout's propagations are of no use any more.
+            prefetch.cancel_running();
+            let early = match first.take() {
+                Some(p) => Some(p),
+                None => prefetch.take_prediction(&history).await.transpose()?,
+            };
+            let prediction = match early {
                 Some(p) => p,
                 None if self.config.schedule == Schedule::Streaming
                     && self.config.propagation != Propagation::Batched =>
@@ -603,11 +611,12 @@ impl Pipeline {
             };
             let mut prop_history = history.clone();
             let mut failed = false;
+            if self.config.schedule.speculative() && rollout + 1 < self.config.max_rollouts {
+                self.speculate_next_rollout(h, task, &history, current, &predicted, &mut prefetch);
+            }
             if self.config.propagation == Propagation::Batched {
-                match self
-                    .propagate_batched(h, task, &history, &current, &predicted)
-                    .await?
-                {
+                let batch = self.propagate_batched(h, task, &history, &current, &predicted);
+                match prefetch.alongside(batch).await? {
                     Ok(list) => {
                         for p in list {
                             trace.descriptions.push(p.description);
@@ -655,8 +664,8 @@ impl Pipeline {
                     match prefetch.take(&key).await {
                         Some(answer) => answer,
                         None => {
-                            self.propagate(h, task, &prop_history, &before, action)
-                                .await
+                            let ask = self.propagate(h, task, &prop_history, &before, action);
+                            prefetch.alongside(ask).await
                         }
                     }
                 } else {
@@ -732,6 +741,47 @@ impl Pipeline {
                 break;
             }
         }
+    }
+
+    /// Speculative schedules: the next rollout's action prediction, put in flight now
+    /// for the history the rules guess this rollout will keep — the prefix up to the
+    /// first minimum of `d_T` along the rules' states — unless that rollout would not
+    /// happen (nothing kept, or the goal reached). Used only if the history kept is
+    /// exactly the guess.
+    fn speculate_next_rollout<'a>(
+        &'a self,
+        h: &'a HandOver,
+        task: &'a Task,
+        history: &[StepAction],
+        state: State,
+        predicted: &[StepAction],
+        prefetch: &mut Prefetch<'a>,
+    ) {
+        let mut d_t = vec![task.distance(&state)];
+        let mut at = state;
+        for action in predicted {
+            if self.config.early_stop && d_t.last() == Some(&0) {
+                break;
+            }
+            match crate::sim::best_outcome(task, &at, action) {
+                Some(next) => {
+                    at = next;
+                    d_t.push(task.distance(&next));
+                }
+                None => break,
+            }
+        }
+        let kept = keep_until_first_min(&d_t);
+        if kept == 0 || d_t.get(kept) == Some(&0) {
+            return;
+        }
+        let mut next: Vec<StepAction> = history.to_vec();
+        next.extend(predicted.iter().take(kept).copied());
+        let asked = next.clone();
+        prefetch.start_prediction(
+            next,
+            Box::pin(async move { self.predict_actions(h, task, &asked, None).await }),
+        );
     }
 
     /// Puts the propagation of `action` from the guessed state in flight and advances
@@ -1420,20 +1470,24 @@ impl Guess {
     }
 }
 
-enum Slot {
+enum Slot<T> {
     Running,
-    Done(Answer),
+    Done(T),
 }
 
-/// Propagations put in flight before the loop asks for them (speculative and streaming
-/// schedules), by request. The loop takes an answer only for the request it would send
-/// itself, so a prefetched answer is never used for anything else. Dropping it, or
-/// [`Self::cancel_running`], cancels the calls still running: they leave no call record
-/// (a real endpoint may still bill them).
+/// Queries put in flight before the loop asks for them (speculative and streaming
+/// schedules), by request: propagations, and the next rollout's action prediction. The
+/// loop takes an answer only for the request it would send itself, so a prefetched
+/// answer is never used for anything else. Dropping it, or [`Self::cancel_running`],
+/// cancels the calls still running: they leave no call record (a real endpoint may
+/// still bill them).
 #[derive(Default)]
 struct Prefetch<'a> {
-    slots: Vec<(PropKey, Slot)>,
+    slots: Vec<(PropKey, Slot<Answer>)>,
     running: FuturesUnordered<BoxFuture<'a, (PropKey, Answer)>>,
+    /// Action predictions by history.
+    predictions: Vec<(Vec<StepAction>, Slot<Prediction>)>,
+    running_predictions: FuturesUnordered<BoxFuture<'a, (Vec<StepAction>, Prediction)>>,
 }
 
 impl<'a> Prefetch<'a> {
@@ -1451,41 +1505,112 @@ impl<'a> Prefetch<'a> {
             .push(Box::pin(async move { (key, answer.await) }));
     }
 
-    /// Cancels what is still running (finished answers stay).
+    /// Puts the action prediction after `history` in flight, unless it already is.
+    fn start_prediction(&mut self, history: Vec<StepAction>, answer: BoxFuture<'a, Prediction>) {
+        if self.predictions.iter().any(|(h, _)| *h == history) {
+            return;
+        }
+        self.predictions.push((history.clone(), Slot::Running));
+        self.running_predictions
+            .push(Box::pin(async move { (history, answer.await) }));
+    }
+
+    /// Cancels the propagations still running (finished answers and predictions stay).
     fn cancel_running(&mut self) {
         self.running = FuturesUnordered::new();
         self.slots.retain(|(_, s)| matches!(s, Slot::Done(_)));
     }
 
-    fn finish(&mut self, key: PropKey, answer: Answer) {
-        if let Some((_, slot)) = self.slots.iter_mut().find(|(k, _)| *k == key) {
-            *slot = Slot::Done(answer);
-        }
-    }
-
     /// Drives the running calls; stores those that finish.
     fn poll_running(&mut self, cx: &mut std::task::Context<'_>) {
         while let std::task::Poll::Ready(Some((key, answer))) = self.running.poll_next_unpin(cx) {
-            self.finish(key, answer);
+            if let Some((_, slot)) = self.slots.iter_mut().find(|(k, _)| *k == key) {
+                *slot = Slot::Done(answer);
+            }
         }
+        while let std::task::Poll::Ready(Some((history, answer))) =
+            self.running_predictions.poll_next_unpin(cx)
+        {
+            if let Some((_, slot)) = self.predictions.iter_mut().find(|(h, _)| *h == history) {
+                *slot = Slot::Done(answer);
+            }
+        }
+    }
+
+    /// Drives every running call until `done` holds (or nothing runs any more).
+    async fn drive_until(&mut self, done: impl Fn(&Self) -> bool) {
+        std::future::poll_fn(|cx| {
+            self.poll_running(cx);
+            let idle = self.running.is_empty() && self.running_predictions.is_empty();
+            if done(self) || idle {
+                std::task::Poll::Ready(())
+            } else {
+                std::task::Poll::Pending
+            }
+        })
+        .await;
+    }
+
+    /// Awaits `f` while driving the calls in flight.
+    async fn alongside<F: std::future::Future>(&mut self, f: F) -> F::Output {
+        let mut f = std::pin::pin!(f);
+        std::future::poll_fn(|cx| {
+            if let std::task::Poll::Ready(v) = f.as_mut().poll(cx) {
+                return std::task::Poll::Ready(v);
+            }
+            self.poll_running(cx);
+            std::task::Poll::Pending
+        })
+        .await
     }
 
     /// The answer for `key`, waiting for it if it is running; None if it was never
     /// started (or was cancelled).
     async fn take(&mut self, key: &PropKey) -> Option<Answer> {
-        loop {
-            let i = self.slots.iter().position(|(k, _)| k == key)?;
-            if matches!(self.slots.get(i), Some((_, Slot::Done(_)))) {
-                return match self.slots.remove(i).1 {
-                    Slot::Done(a) => Some(a),
-                    Slot::Running => None,
-                };
-            }
-            let (k, a) = self.running.next().await?;
-            self.finish(k, a);
+        let finished = |p: &Self| {
+            p.slots
+                .iter()
+                .any(|(k, s)| k == key && matches!(s, Slot::Done(_)))
+        };
+        if !self.has(key) {
+            return None;
+        }
+        self.drive_until(finished).await;
+        let i = self
+            .slots
+            .iter()
+            .position(|(k, s)| k == key && matches!(s, Slot::Done(_)))?;
+        match self.slots.remove(i).1 {
+            Slot::Done(a) => Some(a),
+            Slot::Running => None,
+        }
+    }
+
+    /// The prefetched action prediction after `history`, waiting for it if it is
+    /// running; None if none was started.
+    async fn take_prediction(&mut self, history: &[StepAction]) -> Option<Prediction> {
+        if !self.predictions.iter().any(|(h, _)| h == history) {
+            return None;
+        }
+        let finished = |p: &Self| {
+            p.predictions
+                .iter()
+                .any(|(h, s)| h == history && matches!(s, Slot::Done(_)))
+        };
+        self.drive_until(finished).await;
+        let i = self
+            .predictions
+            .iter()
+            .position(|(h, s)| h == history && matches!(s, Slot::Done(_)))?;
+        match self.predictions.remove(i).1 {
+            Slot::Done(a) => Some(a),
+            Slot::Running => None,
         }
     }
 }
+
+/// The outcome of one action-prediction query.
+type Prediction = Result<Result<Vec<StepAction>, StageFailure>, PlannerError>;
 
 /// The outcome of one propagation query.
 type Answer = Result<Result<Propagated, StageFailure>, PlannerError>;
