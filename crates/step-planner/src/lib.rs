@@ -10,8 +10,11 @@
 //!   ∥ state generation (regions → five concurrent block questions → JSON), then rollouts
 //!   of action prediction and two-step state propagation, truncated at the first minimum
 //!   of `d_T` ([`rollout`]). [`Pipeline::run_baseline`] is the AntGPT-style baseline.
-//!   [`Schedule`] picks the paper's one-call-at-a-time order or the concurrent one
-//!   (default); the results are identical, only the time differs.
+//!   [`Schedule`] picks the paper's one-call-at-a-time order, the concurrent one
+//!   (default) or faster ones (pipelined, speculative, streaming); the results are
+//!   identical, only the time differs. [`Propagation`] and [`StateText`] **\[ext\]**
+//!   change the queries (fused, batched or rule-guided propagation; compact states)
+//!   and are off by default.
 //! * **`sim`** ([`SimModel`]) **\[ext\]**: a simulated model behind the same trait that
 //!   answers from the ground truth and the world rules with a seeded error profile, so
 //!   offline runs go through the real prompts, parsers, sampling and scheduling.
