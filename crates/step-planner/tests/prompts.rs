@@ -165,3 +165,95 @@ fn templates_load_from_a_directory() {
     let e = Prompts::load_dir(dir.path()).unwrap_err().to_string();
     assert!(e.contains("block_question.j2"), "{e}");
 }
+
+/// Prompts are ordered static-prefix-first, so providers' prompt caches hit: two
+/// hand-overs of the same task send, for every stage, requests that agree on everything
+/// (instructions, examples, example images) up to the stage's variable part.
+#[tokio::test]
+async fn requests_share_their_prefix_up_to_the_variable_part() {
+    use step_llm::Part;
+    use step_planner::{Propagation, SimModel, SimProfile};
+    let ts = tasks();
+    let first_of_stage = |reqs: Vec<step_llm::ChatRequest>| {
+        let mut m = BTreeMap::new();
+        for r in reqs {
+            m.entry(r.stage.clone()).or_insert(r);
+        }
+        m
+    };
+    let sim = std::sync::Arc::new(SimModel::new(3, SimProfile::perfect(), tasks()));
+    let model = std::sync::Arc::new(Recording::new(sim));
+    let mut runs = Vec::new();
+    for k in [3, 6] {
+        let h = handover(&ts, "Bridge", k);
+        for propagation in [
+            Propagation::TwoStep,
+            Propagation::Fused,
+            Propagation::RuleGuided,
+        ] {
+            let (p, _) = pipeline(
+                model.clone(),
+                step_planner::PipelineConfig {
+                    n: 1,
+                    max_rollouts: 1,
+                    propagation,
+                    ..Default::default()
+                },
+            );
+            p.run_step(&h).await.unwrap();
+        }
+        runs.push(first_of_stage(model.take()));
+    }
+    // Where each stage's variable part starts.
+    let markers = [
+        ("task_estimation", "Now the current workstation."),
+        ("block_regions", "The current image:"),
+        ("block_question", "Where the blocks are in the image:"),
+        ("state_format", "Where the blocks are in the image:"),
+        ("action_prediction", "Now: the operator is building"),
+        ("propagation_describe", "Now (Bridge)."),
+        ("propagation_state", "Now (Bridge)."),
+        ("propagation_fused", "Now (Bridge)."),
+        ("propagation_choice", "Now (Bridge)."),
+    ];
+    for (stage, marker) in markers {
+        let (Some(a), Some(b)) = (runs[0].get(stage), runs[1].get(stage)) else {
+            panic!("{stage} was not asked in both runs");
+        };
+        let (pa, pb) = (&a.messages[0].parts, &b.messages[0].parts);
+        // Identical parts first, then the first differing part must be text whose shared
+        // beginning runs past the marker.
+        let same = pa.iter().zip(pb).take_while(|(x, y)| x == y).count();
+        let (Some(Part::Text { text: ta }), Some(Part::Text { text: tb })) =
+            (pa.get(same), pb.get(same))
+        else {
+            // The prompts differ only in an image part or not at all: the image must
+            // then be the last part (the current image).
+            assert!(same + 1 >= pa.len(), "{stage}: a non-final image differs");
+            continue;
+        };
+        let shared = ta
+            .char_indices()
+            .zip(tb.chars())
+            .take_while(|((_, x), y)| x == y)
+            .last()
+            .map_or(0, |((i, c), _)| i + c.len_utf8());
+        let at = ta
+            .find(marker)
+            .unwrap_or_else(|| panic!("{stage}: no `{marker}`"));
+        let before_parts: usize = pa[..same]
+            .iter()
+            .map(|p| match p {
+                Part::Text { text } => text.len(),
+                Part::Image { .. } => 0,
+            })
+            .sum();
+        assert!(
+            shared >= at,
+            "{stage}: the requests differ at byte {} of the text, before `{marker}` (at {}): {:?}",
+            before_parts + shared,
+            before_parts + at,
+            &ta[shared.saturating_sub(40)..(shared + 40).min(ta.len())]
+        );
+    }
+}
