@@ -44,7 +44,7 @@ use serde::Serialize;
 use serde_json::json;
 use step_llm::{ChatRequest, Delta, DeltaSink, Message, ModelRunner, Payload};
 use step_world::rules::explain;
-use step_world::{BlockId, State, StepAction, Task, TaskSet, outcomes, schema};
+use step_world::{Arms, BlockId, State, StepAction, Task, TaskSet, outcomes, schema};
 
 use crate::describe::describe_change;
 use crate::error::{ParseError, PlannerError};
@@ -205,8 +205,9 @@ pub enum Schedule {
     /// discarded unused: one call more than the other schedules, the same result.
     Pipelined,
     /// [`Self::Pipelined`], and propagation is speculative: for the actions still to
-    /// propagate, the states the world rules predict (the outcome closest to the goal)
-    /// are guessed and every propagation query along that path is sent at once; an
+    /// propagate, the states the world rules predict (the outcome closest to the goal;
+    /// the state unchanged for an action the rules reject) are guessed and every
+    /// propagation query along that path is sent at once; an
     /// answer is kept only if the state it was asked about is the state the model
     /// actually predicted, i.e. exactly the request the sequential schedule would send.
     /// From the first wrong guess on, the path is guessed again from the model's state.
@@ -722,10 +723,9 @@ impl Pipeline {
     }
 
     /// Propagation of `actions` from `state`, all put in flight at once in `prefetch`,
-    /// along the states the rules predict. The guessed path ends where the rules give no
-    /// outcome or, with early stop, at the first guessed state at the goal (the
-    /// sequential loop does not propagate from there; `state` itself is not one, the
-    /// loop checked it).
+    /// along the guessed states ([`guess_state`]). With early stop the guessed path ends
+    /// at the first guessed state at the goal (the sequential loop does not propagate
+    /// from there; `state` itself is not one, the loop checked it).
     fn speculate<'a>(
         &'a self,
         h: &'a HandOver,
@@ -745,7 +745,7 @@ impl Pipeline {
 
     /// Speculative schedules: the next rollout's action prediction, put in flight now
     /// for the history the rules guess this rollout will keep — the prefix up to the
-    /// first minimum of `d_T` along the rules' states — unless that rollout would not
+    /// first minimum of `d_T` along the guessed states — unless that rollout would not
     /// happen (nothing kept, or the goal reached). Used only if the history kept is
     /// exactly the guess.
     fn speculate_next_rollout<'a>(
@@ -759,17 +759,14 @@ impl Pipeline {
     ) {
         let mut d_t = vec![task.distance(&state)];
         let mut at = state;
+        let mut hist = history.to_vec();
         for action in predicted {
             if self.config.early_stop && d_t.last() == Some(&0) {
                 break;
             }
-            match crate::sim::best_outcome(task, &at, action) {
-                Some(next) => {
-                    at = next;
-                    d_t.push(task.distance(&next));
-                }
-                None => break,
-            }
+            at = guess_state(task, self.config.propagation, &hist, &at, action);
+            hist.push(*action);
+            d_t.push(task.distance(&at));
         }
         let kept = keep_until_first_min(&d_t);
         if kept == 0 || d_t.get(kept) == Some(&0) {
@@ -809,10 +806,14 @@ impl Pipeline {
             key,
             Box::pin(async move { self.propagate(h, task, &asked, &s, &action).await }),
         );
+        guess.at = Some(guess_state(
+            task,
+            self.config.propagation,
+            &guess.history,
+            &s,
+            &action,
+        ));
         guess.history.push(action);
-        // The rules' guess of the model's next state: the outcome an optimal builder of
-        // the task would pick, the same rule the simulated model follows.
-        guess.at = crate::sim::best_outcome(task, &s, &action);
         true
     }
 
@@ -851,7 +852,15 @@ impl Pipeline {
             })
             .await;
             match event {
-                Event::Done(p) => return p,
+                Event::Done(p) => {
+                    // The steps not announced while streaming are sent now, as the
+                    // speculative schedule sends a whole prediction's (the announced
+                    // ones are in flight already: same keys).
+                    if let Ok(Ok(steps)) = &p {
+                        self.speculate(h, task, history, state, steps, prefetch);
+                    }
+                    return p;
+                }
                 Event::Announced(Streamed::Restart) => guess = Guess::new(history, state),
                 Event::Announced(Streamed::Step(step)) => {
                     self.guess_next(h, task, &mut guess, step, prefetch);
@@ -1653,6 +1662,31 @@ fn batch_example(e: &Example, text: StateText, steps: usize) -> Option<serde_jso
         "state_text": text.render(before),
         "steps": list,
     }))
+}
+
+/// The guess of the state the model gives after `action` (taken after `history`): the
+/// outcome an optimal builder of the task would pick (the rule the simulated model
+/// follows too), or, when the rules reject the action, the blocks unchanged (what a
+/// model answers for an action that cannot be executed: "nothing changes"), with the
+/// arms the parser gives a free-form answer ([`Arms::after`] the history) or, in
+/// rule-guided propagation, the state exactly as it was. A guess only decides what is
+/// sent early; an answer is used only for the request the loop itself would send.
+fn guess_state(
+    task: &Task,
+    propagation: Propagation,
+    history: &[StepAction],
+    state: &State,
+    action: &StepAction,
+) -> State {
+    match crate::sim::best_outcome(task, state, action) {
+        Some(next) => next,
+        None if propagation == Propagation::RuleGuided => *state,
+        None => {
+            let mut after = history.to_vec();
+            after.push(*action);
+            state.with_arms(Arms::after(&after))
+        }
+    }
 }
 
 /// The compact lines of the blocks `to` changes from `from`.

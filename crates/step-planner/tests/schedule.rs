@@ -220,8 +220,8 @@ async fn each_schedule_is_shorter_behind_the_latency_model() {
         ratio(total[3]),
         ratio(total[4])
     );
-    // Deterministic (virtual time, seeded model): the measured ratios are 0.855, 0.811
-    // and 0.465.
+    // Deterministic (virtual time, seeded model): the measured ratios are 0.855, 0.811,
+    // 0.405 and 0.405.
     assert!(ratio(total[1]) < 0.9);
     assert!(
         ratio(total[3]) < 0.5,
@@ -256,7 +256,8 @@ fn schedules_parse_and_print_and_default_to_concurrent() {
 /// Records each call's stage and virtual start and end (the call records hold wall time).
 struct Timed {
     inner: Arc<dyn ChatModel>,
-    spans: std::sync::Mutex<Vec<(String, tokio::time::Instant, tokio::time::Instant)>>,
+    /// (stage, start, end, streamed)
+    spans: std::sync::Mutex<Vec<(String, tokio::time::Instant, tokio::time::Instant, bool)>>,
 }
 
 #[step_llm::async_trait]
@@ -267,7 +268,7 @@ impl ChatModel for Timed {
     ) -> Result<step_llm::ChatResponse, step_llm::LlmError> {
         let t0 = tokio::time::Instant::now();
         let r = self.inner.chat(req).await;
-        let span = (req.stage.clone(), t0, tokio::time::Instant::now());
+        let span = (req.stage.clone(), t0, tokio::time::Instant::now(), false);
         self.spans.lock().unwrap().push(span);
         r
     }
@@ -278,7 +279,7 @@ impl ChatModel for Timed {
     ) -> Result<step_llm::ChatResponse, step_llm::LlmError> {
         let t0 = tokio::time::Instant::now();
         let r = self.inner.chat_stream(req, sink).await;
-        let span = (req.stage.clone(), t0, tokio::time::Instant::now());
+        let span = (req.stage.clone(), t0, tokio::time::Instant::now(), true);
         self.spans.lock().unwrap().push(span);
         r
     }
@@ -290,8 +291,10 @@ impl ChatModel for Timed {
     }
 }
 
-/// Streaming: a rollout's propagation starts while its action prediction is still being
-/// generated, and the plans stay identical. A profile whose propagated states drift
+/// Streaming: a rollout's propagation starts while its (streamed) action prediction is
+/// still being generated, and the plans stay identical. (Most later predictions are
+/// prefetched by the speculative schedule already; streaming serves those whose
+/// prefetch guessed the wrong history.) A profile whose propagated states drift
 /// often (so later rollouts happen) and whose samples agree (so lines are announced).
 #[tokio::test(start_paused = true)]
 async fn streaming_starts_propagation_before_the_prediction_ends() {
@@ -321,30 +324,27 @@ async fn streaming_starts_propagation_before_the_prediction_ends() {
             plans.push(r.json);
             totals[i] += r.virtual_time;
             let spans = timed.spans.lock().unwrap().clone();
-            for (stage, start, end) in &spans {
-                if stage != "action_prediction" {
+            for (stage, start, end, streamed) in &spans {
+                if stage != "action_prediction" || !streamed {
                     continue;
                 }
-                // propagations that started while this prediction was generated
+                // propagations that started while this streamed prediction was generated
                 overlaps[i] += spans
                     .iter()
-                    .filter(|(s, b, _)| s.starts_with("propagation") && b > start && b < end)
+                    .filter(|(s, b, _, _)| s.starts_with("propagation") && b > start && b < end)
                     .count();
             }
         }
         assert_eq!(plans[0], plans[1], "{what}");
     }
     eprintln!(
-        "streaming/speculative: {:.3}; propagations started during a prediction: {} \
-         speculative, {} streaming",
+        "streaming/speculative: {:.3}; propagations started during a streamed prediction: \
+         {} speculative, {} streaming",
         totals[1].as_secs_f64() / totals[0].as_secs_f64(),
         overlaps[0],
         overlaps[1]
     );
-    assert_eq!(
-        overlaps[0], 0,
-        "without streaming nothing overlaps a later prediction"
-    );
+    assert_eq!(overlaps[0], 0, "the speculative schedule streams nothing");
     assert!(overlaps[1] > 0);
-    assert!(totals[1] < totals[0]);
+    assert!(totals[1] <= totals[0]);
 }
