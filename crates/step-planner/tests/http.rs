@@ -105,3 +105,136 @@ async fn step_over_the_fake_server() {
     assert_eq!(format.body["response_format"]["type"], "json_schema");
     assert_eq!(format.body["n"], 2);
 }
+
+/// The streaming schedule over HTTP: a later rollout's action prediction is streamed
+/// (server-sent events) from the fake server into the pipeline, and the plan is the one
+/// the concurrent schedule makes. The script makes the idle step's propagated state
+/// closer to the goal than the rules would, so the first rollout keeps two steps where
+/// the guess said one: the prefetched second prediction is for the wrong history, and
+/// the real one is streamed.
+#[tokio::test]
+async fn the_streaming_schedule_streams_over_http_and_changes_no_plan() {
+    use step_planner::Schedule;
+    let ts = tasks();
+    let (steps, states) = sequence(&ts, "Stacking");
+    let n = steps.len();
+    let h = handover(&ts, "Stacking", n - 2);
+    let truth = h.ground_truth.clone().unwrap();
+    let idle: step_world::StepAction = "Left: Idle | Right: Idle".parse().unwrap();
+    // states[n-1] with one attribute of the block the last step moves set to the goal's
+    let goal = states[n];
+    let mut closer = states[n - 1];
+    let moved = step_world::BlockId::ALL
+        .into_iter()
+        .find(|b| closer.block(*b) != goal.block(*b))
+        .unwrap();
+    closer.block_mut(moved).orientation = goal.block(moved).orientation;
+    if closer.block(moved).orientation == states[n - 1].block(moved).orientation {
+        closer.block_mut(moved).location = goal.block(moved).location;
+    }
+    let task = ts.get("Stacking").unwrap();
+    assert!(task.distance(&closer) < task.distance(&states[n - 1]));
+    assert!(task.distance(&closer) > 0);
+
+    let server = FakeServer::start().await.unwrap();
+    server.reply_when_contains("-> Task:", FakeReply::text("Stacking"));
+    server.reply_when_contains(
+        "say where each of the five blocks",
+        FakeReply::text("block 1: center"),
+    );
+    let st = truth.state;
+    server.reply_when(
+        |b| step_llm::fake_server::last_user_text(b).contains("Describe block"),
+        move |b| {
+            let text = step_llm::fake_server::last_user_text(b);
+            let k: u32 = text
+                .trim_end()
+                .trim_end_matches('.')
+                .rsplit(' ')
+                .next()
+                .unwrap()
+                .parse()
+                .unwrap();
+            FakeReply::text(block_lines(st.block(step_world::BlockId::new(k).unwrap())))
+        },
+    );
+    server.reply_when_contains(
+        "Format the description",
+        FakeReply::text(truth.state.to_json_pretty()),
+    );
+    server.reply_when_contains(
+        "-> Future actions:",
+        FakeReply::text(format!("1. {}\n2. {idle}\n", steps[n - 2])),
+    );
+    server.reply_when_contains("-> Change:", FakeReply::text("A block moves."));
+    // The state after the step asked about (the text after the last "Now (").
+    let asked = |b: &serde_json::Value| {
+        let t = step_llm::fake_server::last_user_text(b);
+        let tail = t.rsplit("Now (").next().unwrap_or("").to_string();
+        tail.lines()
+            .find_map(|l| l.strip_prefix("Next action: ").map(str::to_string))
+            .unwrap_or_default()
+    };
+    let (first_step, after_first) = (steps[n - 2].to_string(), states[n - 1]);
+    server.reply_when(
+        |b| step_llm::fake_server::last_user_text(b).contains("-> Next state:"),
+        move |b| {
+            let next = if asked(b) == first_step {
+                after_first
+            } else {
+                closer
+            };
+            FakeReply::text(format!("```json\n{}\n```", next.to_json_pretty()))
+        },
+    );
+    let client = |server: &FakeServer| {
+        let profile = ResolvedProfile {
+            name: "test".into(),
+            model: "fake-model".into(),
+            base_url: server.base_url(),
+            api_key: None,
+            quirks: Quirks::default(),
+            reasoning_effort: None,
+            extra_body: BTreeMap::new(),
+            client: ClientSettings {
+                timeout_ms: 5_000,
+                max_total_ms: 10_000,
+                initial_backoff_ms: 10,
+                max_backoff_ms: 50,
+                ..ClientSettings::default()
+            },
+        };
+        Arc::new(OpenAiClient::new(profile).unwrap())
+    };
+    let mut plans = Vec::new();
+    for schedule in [Schedule::Concurrent, Schedule::Streaming] {
+        let before = server.requests().len();
+        let (p, _) = pipeline(
+            client(&server),
+            PipelineConfig {
+                n: 1,
+                max_rollouts: 2,
+                schedule,
+                ..Default::default()
+            },
+        );
+        let r = p.run_step(&h).await.unwrap();
+        assert!(r.failures.is_empty(), "{schedule}: {:?}", r.failures);
+        assert_eq!(r.rollouts.len(), 2, "{schedule}: {:?}", r.rollouts);
+        assert_eq!(r.rollouts[0].kept, 2, "{schedule}");
+        let streamed: Vec<_> = server.requests()[before..]
+            .iter()
+            .filter(|q| q.body.get("stream") == Some(&serde_json::Value::Bool(true)))
+            .map(|q| q.raw.contains("-> Future actions:"))
+            .collect();
+        match schedule {
+            Schedule::Streaming => {
+                assert!(!streamed.is_empty(), "no streamed request");
+                assert!(streamed.iter().all(|is_prediction| *is_prediction));
+            }
+            _ => assert!(streamed.is_empty()),
+        }
+        plans.push(serde_json::to_string(&r).unwrap());
+    }
+    assert_eq!(plans[0], plans[1]);
+}
