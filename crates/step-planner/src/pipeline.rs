@@ -1484,28 +1484,28 @@ enum Slot<T> {
     Done(T),
 }
 
-/// Queries put in flight before the loop asks for them (speculative and streaming
-/// schedules), by request: propagations, and the next rollout's action prediction. The
-/// loop takes an answer only for the request it would send itself, so a prefetched
-/// answer is never used for anything else. Dropping it, or [`Self::cancel_running`],
-/// cancels the calls still running: they leave no call record (a real endpoint may
-/// still bill them).
-#[derive(Default)]
-struct Prefetch<'a> {
-    slots: Vec<(PropKey, Slot<Answer>)>,
-    running: FuturesUnordered<BoxFuture<'a, (PropKey, Answer)>>,
-    /// Action predictions by history.
-    predictions: Vec<(Vec<StepAction>, Slot<Prediction>)>,
-    running_predictions: FuturesUnordered<BoxFuture<'a, (Vec<StepAction>, Prediction)>>,
+/// Answers by request: those in flight and those done, not yet taken.
+struct Pending<'a, K, V> {
+    slots: Vec<(K, Slot<V>)>,
+    running: FuturesUnordered<BoxFuture<'a, (K, V)>>,
 }
 
-impl<'a> Prefetch<'a> {
-    fn has(&self, key: &PropKey) -> bool {
+impl<K, V> Default for Pending<'_, K, V> {
+    fn default() -> Self {
+        Self {
+            slots: Vec::new(),
+            running: FuturesUnordered::new(),
+        }
+    }
+}
+
+impl<'a, K: PartialEq + Clone + Send + 'a, V: 'a> Pending<'a, K, V> {
+    fn has(&self, key: &K) -> bool {
         self.slots.iter().any(|(k, _)| k == key)
     }
 
     /// Puts `answer` in flight for `key`, unless it already is.
-    fn start(&mut self, key: PropKey, answer: BoxFuture<'a, Answer>) {
+    fn start(&mut self, key: K, answer: BoxFuture<'a, V>) {
         if self.has(&key) {
             return;
         }
@@ -1514,17 +1514,7 @@ impl<'a> Prefetch<'a> {
             .push(Box::pin(async move { (key, answer.await) }));
     }
 
-    /// Puts the action prediction after `history` in flight, unless it already is.
-    fn start_prediction(&mut self, history: Vec<StepAction>, answer: BoxFuture<'a, Prediction>) {
-        if self.predictions.iter().any(|(h, _)| *h == history) {
-            return;
-        }
-        self.predictions.push((history.clone(), Slot::Running));
-        self.running_predictions
-            .push(Box::pin(async move { (history, answer.await) }));
-    }
-
-    /// Cancels the propagations still running (finished answers and predictions stay).
+    /// Cancels what is still running (finished answers stay).
     fn cancel_running(&mut self) {
         self.running = FuturesUnordered::new();
         self.slots.retain(|(_, s)| matches!(s, Slot::Done(_)));
@@ -1537,20 +1527,70 @@ impl<'a> Prefetch<'a> {
                 *slot = Slot::Done(answer);
             }
         }
-        while let std::task::Poll::Ready(Some((history, answer))) =
-            self.running_predictions.poll_next_unpin(cx)
-        {
-            if let Some((_, slot)) = self.predictions.iter_mut().find(|(h, _)| *h == history) {
-                *slot = Slot::Done(answer);
-            }
+    }
+
+    fn is_done(&self, key: &K) -> bool {
+        self.slots
+            .iter()
+            .any(|(k, s)| k == key && matches!(s, Slot::Done(_)))
+    }
+
+    /// Removes and returns the finished answer for `key`.
+    fn take_done(&mut self, key: &K) -> Option<V> {
+        let i = self
+            .slots
+            .iter()
+            .position(|(k, s)| k == key && matches!(s, Slot::Done(_)))?;
+        match self.slots.remove(i).1 {
+            Slot::Done(v) => Some(v),
+            Slot::Running => None,
         }
+    }
+}
+
+/// Queries put in flight before the loop asks for them (speculative and streaming
+/// schedules), by request: propagations, and the next rollout's action prediction (by
+/// history). The loop takes an answer only for the request it would send itself, so a
+/// prefetched answer is never used for anything else. Dropping it, or
+/// [`Self::cancel_running`], cancels the calls still running: they leave no call record
+/// (a real endpoint may still bill them).
+#[derive(Default)]
+struct Prefetch<'a> {
+    propagations: Pending<'a, PropKey, Answer>,
+    predictions: Pending<'a, Vec<StepAction>, Prediction>,
+}
+
+impl<'a> Prefetch<'a> {
+    fn has(&self, key: &PropKey) -> bool {
+        self.propagations.has(key)
+    }
+
+    /// Puts the propagation `answer` in flight for `key`, unless it already is.
+    fn start(&mut self, key: PropKey, answer: BoxFuture<'a, Answer>) {
+        self.propagations.start(key, answer);
+    }
+
+    /// Puts the action prediction after `history` in flight, unless it already is.
+    fn start_prediction(&mut self, history: Vec<StepAction>, answer: BoxFuture<'a, Prediction>) {
+        self.predictions.start(history, answer);
+    }
+
+    /// Cancels the propagations still running (finished answers and predictions stay).
+    fn cancel_running(&mut self) {
+        self.propagations.cancel_running();
+    }
+
+    /// Drives every running call; stores those that finish.
+    fn poll_running(&mut self, cx: &mut std::task::Context<'_>) {
+        self.propagations.poll_running(cx);
+        self.predictions.poll_running(cx);
     }
 
     /// Drives every running call until `done` holds (or nothing runs any more).
     async fn drive_until(&mut self, done: impl Fn(&Self) -> bool) {
         std::future::poll_fn(|cx| {
             self.poll_running(cx);
-            let idle = self.running.is_empty() && self.running_predictions.is_empty();
+            let idle = self.propagations.running.is_empty() && self.predictions.running.is_empty();
             if done(self) || idle {
                 std::task::Poll::Ready(())
             } else {
@@ -1573,48 +1613,25 @@ impl<'a> Prefetch<'a> {
         .await
     }
 
-    /// The answer for `key`, waiting for it if it is running; None if it was never
-    /// started (or was cancelled).
+    /// The propagation answer for `key`, waiting for it if it is running; None if it
+    /// was never started (or was cancelled).
     async fn take(&mut self, key: &PropKey) -> Option<Answer> {
-        let finished = |p: &Self| {
-            p.slots
-                .iter()
-                .any(|(k, s)| k == key && matches!(s, Slot::Done(_)))
-        };
-        if !self.has(key) {
+        if !self.propagations.has(key) {
             return None;
         }
-        self.drive_until(finished).await;
-        let i = self
-            .slots
-            .iter()
-            .position(|(k, s)| k == key && matches!(s, Slot::Done(_)))?;
-        match self.slots.remove(i).1 {
-            Slot::Done(a) => Some(a),
-            Slot::Running => None,
-        }
+        self.drive_until(|p| p.propagations.is_done(key)).await;
+        self.propagations.take_done(key)
     }
 
     /// The prefetched action prediction after `history`, waiting for it if it is
     /// running; None if none was started.
     async fn take_prediction(&mut self, history: &[StepAction]) -> Option<Prediction> {
-        if !self.predictions.iter().any(|(h, _)| h == history) {
+        let key = history.to_vec();
+        if !self.predictions.has(&key) {
             return None;
         }
-        let finished = |p: &Self| {
-            p.predictions
-                .iter()
-                .any(|(h, s)| h == history && matches!(s, Slot::Done(_)))
-        };
-        self.drive_until(finished).await;
-        let i = self
-            .predictions
-            .iter()
-            .position(|(h, s)| h == history && matches!(s, Slot::Done(_)))?;
-        match self.predictions.remove(i).1 {
-            Slot::Done(a) => Some(a),
-            Slot::Running => None,
-        }
+        self.drive_until(|p| p.predictions.is_done(&key)).await;
+        self.predictions.take_done(&key)
     }
 }
 
