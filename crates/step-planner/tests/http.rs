@@ -12,53 +12,8 @@ use step_llm::{ClientSettings, OpenAiClient, Quirks, ResolvedProfile};
 use step_planner::PipelineConfig;
 use step_planner::describe::block_lines;
 
-#[tokio::test]
-async fn step_over_the_fake_server() {
-    let ts = tasks();
-    let (steps, states) = sequence(&ts, "Stacking");
-    let n = steps.len();
-    // Hand over one step before the end: one action left, reaching the goal.
-    let h = handover(&ts, "Stacking", n - 1);
-    let truth = h.ground_truth.clone().unwrap();
-    let server = FakeServer::start().await.unwrap();
-    // Rules are tried in order: match on text only the intended prompt contains.
-    server.reply_when_contains(
-        "-> Task:",
-        FakeReply::scored(&[("stacking", -0.1), ("Tower", -0.5)]),
-    );
-    server.reply_when_contains(
-        "say where each of the five blocks",
-        FakeReply::text("block 1: center"),
-    );
-    let st = truth.state;
-    server.reply_when(
-        |b| step_llm::fake_server::last_user_text(b).contains("Describe block"),
-        move |b| {
-            let text = step_llm::fake_server::last_user_text(b);
-            let k: u32 = text
-                .trim_end()
-                .trim_end_matches('.')
-                .rsplit(' ')
-                .next()
-                .unwrap()
-                .parse()
-                .unwrap();
-            FakeReply::text(block_lines(st.block(step_world::BlockId::new(k).unwrap())))
-        },
-    );
-    server.reply_when_contains(
-        "Format the description",
-        FakeReply::text(truth.state.to_json_pretty()),
-    );
-    server.reply_when_contains(
-        "-> Future actions:",
-        FakeReply::text(format!("1. {}", steps[n - 1])),
-    );
-    server.reply_when_contains("-> Change:", FakeReply::text("The last block is placed."));
-    server.reply_when_contains(
-        "-> Next state:",
-        FakeReply::text(format!("```json\n{}\n```", states[n].to_json_pretty())),
-    );
+/// The real client for the fake server, with short timeouts and backoffs.
+fn client(server: &FakeServer) -> Arc<OpenAiClient> {
     let profile = ResolvedProfile {
         name: "test".into(),
         model: "fake-model".into(),
@@ -75,9 +30,65 @@ async fn step_over_the_fake_server() {
             ..ClientSettings::default()
         },
     };
-    let client = OpenAiClient::new(profile).unwrap();
+    Arc::new(OpenAiClient::new(profile).unwrap())
+}
+
+/// Scripts the state-estimation queries to answer `state`: regions, each block
+/// question (the block number is the prompt's last word), the JSON state.
+fn answer_state_estimation(server: &FakeServer, state: step_world::State) {
+    server.reply_when_contains(
+        "say where each of the five blocks",
+        FakeReply::text("block 1: center"),
+    );
+    server.reply_when(
+        |b| step_llm::fake_server::last_user_text(b).contains("Describe block"),
+        move |b| {
+            let text = step_llm::fake_server::last_user_text(b);
+            let k: u32 = text
+                .trim_end()
+                .trim_end_matches('.')
+                .rsplit(' ')
+                .next()
+                .unwrap()
+                .parse()
+                .unwrap();
+            FakeReply::text(block_lines(
+                state.block(step_world::BlockId::new(k).unwrap()),
+            ))
+        },
+    );
+    server.reply_when_contains(
+        "Format the description",
+        FakeReply::text(state.to_json_pretty()),
+    );
+}
+
+#[tokio::test]
+async fn step_over_the_fake_server() {
+    let ts = tasks();
+    let (steps, states) = sequence(&ts, "Stacking");
+    let n = steps.len();
+    // Hand over one step before the end: one action left, reaching the goal.
+    let h = handover(&ts, "Stacking", n - 1);
+    let truth = h.ground_truth.clone().unwrap();
+    let server = FakeServer::start().await.unwrap();
+    // Rules are tried in order: match on text only the intended prompt contains.
+    server.reply_when_contains(
+        "-> Task:",
+        FakeReply::scored(&[("stacking", -0.1), ("Tower", -0.5)]),
+    );
+    answer_state_estimation(&server, truth.state);
+    server.reply_when_contains(
+        "-> Future actions:",
+        FakeReply::text(format!("1. {}", steps[n - 1])),
+    );
+    server.reply_when_contains("-> Change:", FakeReply::text("The last block is placed."));
+    server.reply_when_contains(
+        "-> Next state:",
+        FakeReply::text(format!("```json\n{}\n```", states[n].to_json_pretty())),
+    );
     let (p, rec) = pipeline(
-        Arc::new(client),
+        client(&server),
         PipelineConfig {
             n: 2,
             ..Default::default()
@@ -138,30 +149,7 @@ async fn the_streaming_schedule_streams_over_http_and_changes_no_plan() {
 
     let server = FakeServer::start().await.unwrap();
     server.reply_when_contains("-> Task:", FakeReply::text("Stacking"));
-    server.reply_when_contains(
-        "say where each of the five blocks",
-        FakeReply::text("block 1: center"),
-    );
-    let st = truth.state;
-    server.reply_when(
-        |b| step_llm::fake_server::last_user_text(b).contains("Describe block"),
-        move |b| {
-            let text = step_llm::fake_server::last_user_text(b);
-            let k: u32 = text
-                .trim_end()
-                .trim_end_matches('.')
-                .rsplit(' ')
-                .next()
-                .unwrap()
-                .parse()
-                .unwrap();
-            FakeReply::text(block_lines(st.block(step_world::BlockId::new(k).unwrap())))
-        },
-    );
-    server.reply_when_contains(
-        "Format the description",
-        FakeReply::text(truth.state.to_json_pretty()),
-    );
+    answer_state_estimation(&server, truth.state);
     server.reply_when_contains(
         "-> Future actions:",
         FakeReply::text(format!("1. {}\n2. {idle}\n", steps[n - 2])),
@@ -187,25 +175,6 @@ async fn the_streaming_schedule_streams_over_http_and_changes_no_plan() {
             FakeReply::text(format!("```json\n{}\n```", next.to_json_pretty()))
         },
     );
-    let client = |server: &FakeServer| {
-        let profile = ResolvedProfile {
-            name: "test".into(),
-            model: "fake-model".into(),
-            base_url: server.base_url(),
-            api_key: None,
-            quirks: Quirks::default(),
-            reasoning_effort: None,
-            extra_body: BTreeMap::new(),
-            client: ClientSettings {
-                timeout_ms: 5_000,
-                max_total_ms: 10_000,
-                initial_backoff_ms: 10,
-                max_backoff_ms: 50,
-                ..ClientSettings::default()
-            },
-        };
-        Arc::new(OpenAiClient::new(profile).unwrap())
-    };
     let mut plans = Vec::new();
     for schedule in [Schedule::Concurrent, Schedule::Streaming] {
         let before = server.requests().len();
