@@ -1104,12 +1104,14 @@ impl Pipeline {
         }
     }
 
-    /// The context shared by the propagation prompts.
+    /// The context shared by the propagation prompts (with the next action, for the
+    /// per-action queries).
     fn propagation_ctx(
         &self,
         task: &Task,
         history: &[StepAction],
         state: &State,
+        action: Option<&StepAction>,
     ) -> serde_json::Value {
         let text = self.config.state_text;
         let examples: Vec<serde_json::Value> = self
@@ -1124,6 +1126,7 @@ impl Pipeline {
             "examples": examples,
             "history": texts(history),
             "state_text": text.render(state),
+            "action": action.map(ToString::to_string),
         })
     }
 
@@ -1137,8 +1140,7 @@ impl Pipeline {
         action: &StepAction,
     ) -> Result<Result<Propagated, StageFailure>, PlannerError> {
         let text = self.config.state_text;
-        let mut ctx = self.propagation_ctx(task, history, state);
-        ctx["action"] = json!(action.to_string());
+        let mut ctx = self.propagation_ctx(task, history, state, Some(action));
         let message = self
             .prompts
             .render("propagation_describe.j2", &ctx, &BTreeMap::new())?;
@@ -1204,8 +1206,7 @@ impl Pipeline {
         action: &StepAction,
     ) -> Result<Result<Propagated, StageFailure>, PlannerError> {
         let text = self.config.state_text;
-        let mut ctx = self.propagation_ctx(task, history, state);
-        ctx["action"] = json!(action.to_string());
+        let ctx = self.propagation_ctx(task, history, state, Some(action));
         let message = self
             .prompts
             .render("propagation_fused.j2", &ctx, &BTreeMap::new())?;
@@ -1264,8 +1265,7 @@ impl Pipeline {
             }
             [only] => *only,
             _ => {
-                let mut ctx = self.propagation_ctx(task, history, state);
-                ctx["action"] = json!(action.to_string());
+                let mut ctx = self.propagation_ctx(task, history, state, Some(action));
                 ctx["options"] = json!(
                     options
                         .iter()
@@ -1319,7 +1319,7 @@ impl Pipeline {
         actions: &[StepAction],
     ) -> Result<Result<Vec<Propagated>, StageFailure>, PlannerError> {
         let text = self.config.state_text;
-        let mut ctx = self.propagation_ctx(task, history, state);
+        let mut ctx = self.propagation_ctx(task, history, state, None);
         ctx["actions"] = json!(texts(actions));
         ctx["examples"] = json!(
             self.pool
