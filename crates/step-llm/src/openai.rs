@@ -393,10 +393,7 @@ impl OpenAiClient {
                 retry_after,
             });
         }
-        parse_response(&text).map_err(|message| AttemptError::Parse {
-            message,
-            raw: redact(&text, key, MAX_BODY_IN_ERROR),
-        })
+        parse_whole(&text, key)
     }
 
     /// One streamed attempt: the status is checked as in [`Self::send_once`], then the
@@ -442,10 +439,7 @@ impl OpenAiClient {
             // A server that ignored `stream` (or mislabels its events): read it whole.
             let text = resp.text().await.map_err(|e| classify(&e, key))?;
             if !text.trim_start().starts_with("data:") {
-                let whole = parse_response(&text).map_err(|message| AttemptError::Parse {
-                    message,
-                    raw: redact(&text, key, MAX_BODY_IN_ERROR),
-                })?;
+                let whole = parse_whole(&text, key)?;
                 for (sample, choice) in whole.choices.iter().enumerate().take(n) {
                     emit(sample, &choice.text);
                 }
@@ -775,6 +769,36 @@ struct WireUsage {
     completion_tokens: Option<u64>,
 }
 
+impl WireLogprobs {
+    /// The token log-probabilities, chat-style or completions-style.
+    fn values(self) -> Option<Vec<f64>> {
+        match self.content {
+            Some(content) => Some(content.iter().filter_map(|t| t.logprob).collect()),
+            None => self
+                .token_logprobs
+                .map(|v| v.into_iter().flatten().collect()),
+        }
+    }
+}
+
+impl From<WireUsage> for Usage {
+    fn from(u: WireUsage) -> Self {
+        Usage {
+            prompt_tokens: u.prompt_tokens.unwrap_or(0),
+            completion_tokens: u.completion_tokens.unwrap_or(0),
+        }
+    }
+}
+
+/// A `finish_reason` as text (`null`: none).
+fn finish_reason_text(v: Value) -> Option<String> {
+    match v {
+        Value::String(s) => Some(s),
+        Value::Null => None,
+        other => Some(other.to_string()),
+    }
+}
+
 fn content_text(v: &Value) -> String {
     match v {
         Value::String(s) => s.clone(),
@@ -786,6 +810,15 @@ fn content_text(v: &Value) -> String {
         Value::Null => String::new(),
         other => other.to_string(),
     }
+}
+
+/// A whole response body as one attempt's outcome: the parse error keeps the (redacted)
+/// body.
+fn parse_whole(text: &str, key: Option<&ApiKey>) -> Result<ChatResponse, AttemptError> {
+    parse_response(text).map_err(|message| AttemptError::Parse {
+        message,
+        raw: redact(text, key, MAX_BODY_IN_ERROR),
+    })
 }
 
 /// Parses a chat-completions body leniently; the error is a human-readable reason.
@@ -814,19 +847,8 @@ pub(crate) fn parse_response(text: &str) -> Result<ChatResponse, String> {
                 })
                 .or(c.text.clone())
                 .unwrap_or_default();
-            let logprobs = c.logprobs.and_then(|l| {
-                if let Some(content) = l.content {
-                    Some(content.iter().filter_map(|t| t.logprob).collect())
-                } else {
-                    l.token_logprobs
-                        .map(|v| v.into_iter().flatten().collect::<Vec<f64>>())
-                }
-            });
-            let finish_reason = c.finish_reason.and_then(|f| match f {
-                Value::String(s) => Some(s),
-                Value::Null => None,
-                other => Some(other.to_string()),
-            });
+            let logprobs = c.logprobs.and_then(WireLogprobs::values);
+            let finish_reason = c.finish_reason.and_then(finish_reason_text);
             Choice {
                 text,
                 logprobs,
@@ -834,13 +856,7 @@ pub(crate) fn parse_response(text: &str) -> Result<ChatResponse, String> {
             }
         })
         .collect();
-    let usage = wire
-        .usage
-        .map(|u| Usage {
-            prompt_tokens: u.prompt_tokens.unwrap_or(0),
-            completion_tokens: u.completion_tokens.unwrap_or(0),
-        })
-        .unwrap_or_default();
+    let usage = wire.usage.map(Usage::from).unwrap_or_default();
     Ok(ChatResponse {
         choices,
         usage,
@@ -1005,28 +1021,15 @@ impl SseReader {
                 acc.text.push_str(&text);
                 emit(index, &text);
             }
-            if let Some(l) = c.logprobs {
-                if let Some(content) = l.content {
-                    acc.logprobs
-                        .get_or_insert_with(Vec::new)
-                        .extend(content.iter().filter_map(|t| t.logprob));
-                } else if let Some(v) = l.token_logprobs {
-                    acc.logprobs
-                        .get_or_insert_with(Vec::new)
-                        .extend(v.into_iter().flatten());
-                }
+            if let Some(values) = c.logprobs.and_then(WireLogprobs::values) {
+                acc.logprobs.get_or_insert_with(Vec::new).extend(values);
             }
-            match c.finish_reason {
-                None | Some(Value::Null) => {}
-                Some(Value::String(s)) => acc.finish_reason = Some(s),
-                Some(other) => acc.finish_reason = Some(other.to_string()),
+            if let Some(reason) = c.finish_reason.and_then(finish_reason_text) {
+                acc.finish_reason = Some(reason);
             }
         }
         if let Some(u) = chunk.usage {
-            self.usage = Some(Usage {
-                prompt_tokens: u.prompt_tokens.unwrap_or(0),
-                completion_tokens: u.completion_tokens.unwrap_or(0),
-            });
+            self.usage = Some(Usage::from(u));
         }
         Ok(())
     }
