@@ -17,7 +17,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result, bail};
-use step_eval::metrics::{Prediction, Truth, score};
+use step_eval::metrics::score_plan;
 use step_llm::{
     CallRecord, ChatModel, LatencyModel, LatencyProfile, PriceTable, Recorder, Selection,
     critical_path_calls, summarise,
@@ -495,29 +495,13 @@ fn run_mode(
 fn quality(inputs: &Inputs, plans: &[PlanResult], seed: u64) -> Quality {
     let mut q = Quality::default();
     for ((id, k, _), plan) in inputs.hand_overs.iter().zip(plans) {
-        let Some(inst) = inputs.ds.get(id) else {
+        let Some(m) = inputs
+            .ds
+            .get(id)
+            .and_then(|inst| score_plan(inst, *k, plan, seed, id, 5))
+        else {
             continue;
         };
-        let (Some(current), Some(final_state), Some(tp)) = (
-            inst.state(*k),
-            inst.final_state(),
-            inst.possible_tasks_at(*k),
-        ) else {
-            continue;
-        };
-        let truth = Truth {
-            current,
-            final_state,
-            remaining: inst.remaining(*k),
-            possible_tasks: tp,
-        };
-        let pred = Prediction {
-            task: plan.task.as_deref(),
-            state: plan.state.as_ref(),
-            steps: &plan.steps,
-            params: &plan.params,
-        };
-        let m = score(&truth, &pred, seed, id, 5);
         q.units += 1;
         q.executability += m.executability;
         q.final_error += m.final_error;

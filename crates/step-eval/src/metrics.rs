@@ -229,6 +229,32 @@ pub fn score(
     }
 }
 
+/// Scores `plan` for dataset instance `inst` handed over after `k` steps: the truth is the
+/// instance's `S_k`, `S_n`, remaining steps and `Tp_k`. None when the instance lacks one of
+/// them (a `k` beyond its recording).
+pub fn score_plan(
+    inst: &step_sim::dataset::Instance,
+    k: usize,
+    plan: &step_planner::PlanResult,
+    seed: u64,
+    unit_id: &str,
+    draws: u32,
+) -> Option<UnitMetrics> {
+    let truth = Truth {
+        current: inst.state(k)?,
+        final_state: inst.final_state()?,
+        remaining: inst.remaining(k),
+        possible_tasks: inst.possible_tasks_at(k)?,
+    };
+    let pred = Prediction {
+        task: plan.task.as_deref(),
+        state: plan.state.as_ref(),
+        steps: &plan.steps,
+        params: &plan.params,
+    };
+    Some(score(&truth, &pred, seed, unit_id, draws))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

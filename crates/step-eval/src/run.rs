@@ -39,7 +39,7 @@ use tokio::task::JoinSet;
 
 use crate::error::EvalError;
 use crate::handover::{cut, example_pool, hand_over};
-use crate::metrics::{Prediction, Truth, UnitMetrics, score};
+use crate::metrics::{UnitMetrics, score_plan};
 
 /// Name of the results database in a run directory.
 pub const RESULTS_DB: &str = "results.sqlite";
@@ -544,25 +544,7 @@ async fn run_unit(ctx: Arc<Ctx>, unit: Unit) -> Outcome {
     out.records = recorder.take();
     match result {
         Ok(plan) => {
-            if let (Some(current), Some(final_state), Some(tp)) = (
-                inst.state(out.k),
-                inst.final_state(),
-                inst.possible_tasks_at(out.k),
-            ) {
-                let truth = Truth {
-                    current,
-                    final_state,
-                    remaining: inst.remaining(out.k),
-                    possible_tasks: tp,
-                };
-                let pred = Prediction {
-                    task: plan.task.as_deref(),
-                    state: plan.state.as_ref(),
-                    steps: &plan.steps,
-                    params: &plan.params,
-                };
-                out.metrics = Some(score(&truth, &pred, ctx.seed, &out.unit.id, ctx.draws));
-            }
+            out.metrics = score_plan(inst, out.k, &plan, ctx.seed, &out.unit.id, ctx.draws);
             out.label = plan.label.clone();
             out.plan = Ok(plan);
         }
