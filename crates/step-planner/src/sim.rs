@@ -341,55 +341,36 @@ impl SimModel {
                 block_lines(&bs)
             }
             SimPayload::StateFormat {
-                descriptions,
-                text: StateText::Compact,
-                ..
+                descriptions, text, ..
             } => {
-                let field = |d: &str, k: &str| -> String {
-                    d.lines()
-                        .filter_map(|l| l.split_once(':'))
-                        .find(|(key, _)| key.trim().eq_ignore_ascii_case(k))
-                        .map(|(_, v)| v.trim().to_string())
-                        .unwrap_or_else(|| "NA".to_string())
-                };
-                let lines: Vec<String> = descriptions
-                    .iter()
-                    .enumerate()
-                    .map(|(i, d)| {
-                        format!(
-                            "{}: {}; {}; {}; {}",
-                            i + 1,
-                            field(d, "location"),
-                            field(d, "orientation"),
-                            field(d, "top_face"),
-                            field(d, "specific_location")
-                        )
-                    })
-                    .collect();
-                format!("```\n{}\n```", lines.join("\n"))
-            }
-            SimPayload::StateFormat { descriptions, .. } => {
-                let mut obj = serde_json::Map::new();
-                for (i, d) in descriptions.iter().enumerate() {
-                    let field = |k: &str| -> String {
-                        d.lines()
-                            .filter_map(|l| l.split_once(':'))
-                            .find(|(key, _)| key.trim().eq_ignore_ascii_case(k))
-                            .map(|(_, v)| v.trim().to_string())
-                            .unwrap_or_else(|| "NA".to_string())
-                    };
-                    obj.insert(
-                        format!("block {}", i + 1),
-                        serde_json::json!({
-                            "location": field("location"),
-                            "orientation": field("orientation"),
-                            "top_face": field("top_face"),
-                            "specific_location": field("specific_location"),
-                        }),
-                    );
+                let blocks = descriptions.iter().map(|d| described_fields(d));
+                match text {
+                    StateText::Compact => {
+                        let lines: Vec<String> = blocks
+                            .enumerate()
+                            .map(|(i, [loc, ori, top, spot])| {
+                                format!("{}: {loc}; {ori}; {top}; {spot}", i + 1)
+                            })
+                            .collect();
+                        format!("```\n{}\n```", lines.join("\n"))
+                    }
+                    StateText::Json => {
+                        let mut obj = serde_json::Map::new();
+                        for (i, [loc, ori, top, spot]) in blocks.enumerate() {
+                            obj.insert(
+                                format!("block {}", i + 1),
+                                serde_json::json!({
+                                    "location": loc,
+                                    "orientation": ori,
+                                    "top_face": top,
+                                    "specific_location": spot,
+                                }),
+                            );
+                        }
+                        let json = serde_json::to_string_pretty(&obj).unwrap_or_default();
+                        format!("```json\n{json}\n```")
+                    }
                 }
-                let json = serde_json::to_string_pretty(&obj).unwrap_or_default();
-                format!("```json\n{json}\n```")
             }
             SimPayload::ActionPrediction {
                 task,
@@ -614,6 +595,19 @@ pub(crate) fn best_outcome(task: &Task, state: &State, action: &StepAction) -> O
                 task.distance(s),
             )
         })
+}
+
+/// The four attributes a block answer gives (`key: value` lines, in the order
+/// location, orientation, top_face, specific_location), `NA` where one is missing.
+fn described_fields(description: &str) -> [String; 4] {
+    ["location", "orientation", "top_face", "specific_location"].map(|k| {
+        description
+            .lines()
+            .filter_map(|l| l.split_once(':'))
+            .find(|(key, _)| key.trim().eq_ignore_ascii_case(k))
+            .map(|(_, v)| v.trim().to_string())
+            .unwrap_or_else(|| "NA".to_string())
+    })
 }
 
 /// A state as an answer in the form `text`, in a code fence.
