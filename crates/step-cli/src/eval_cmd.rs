@@ -14,7 +14,7 @@ use step_eval::EvalError;
 use step_eval::demo::{DEMO_INSTANCES, run_demo as demo};
 use step_eval::report::write_report;
 use step_eval::run::{EvalConfig, RunSummary, Stop};
-use step_planner::{Propagation, Schedule, StateText};
+use step_planner::{Propagation, Schedule, StateEstimation, StateText};
 
 /// `step eval` flags.
 #[derive(Debug, clap::Args)]
@@ -25,7 +25,9 @@ pub struct EvalArgs {
     /// The run directory (created; an existing run with the same configuration resumes).
     #[arg(long)]
     pub out: PathBuf,
-    /// Methods, comma-separated: baseline, step.
+    /// Methods, comma-separated: baseline, step, step-verified (STEP with each step
+    /// checked by the rules, one corrective re-ask), hybrid (STEP's perception + the
+    /// symbolic planner).
     #[arg(long, value_delimiter = ',', default_value = "baseline,step")]
     pub methods: Vec<String>,
     /// Task completions in %, comma-separated.
@@ -70,6 +72,11 @@ pub struct EvalArgs {
     /// compact (an extension).
     #[arg(long, default_value = "json")]
     pub state_text: StateText,
+    /// How the current state is estimated (step, step-verified, hybrid): chain (the
+    /// paper's regions → block questions → JSON) or one-call (an extension: the state
+    /// straight from the image).
+    #[arg(long, default_value = "chain")]
+    pub state_estimation: StateEstimation,
     /// Also run again the units whose answers stayed invalid after the re-asks (model
     /// failures) or whose planner run failed, asking the model afresh for the failed
     /// stages. Units whose model call failed (pending) are always retried.
@@ -217,6 +224,7 @@ impl EvalArgs {
             schedule: self.schedule,
             propagation: self.propagation,
             state_text: self.state_text,
+            state_estimation: self.state_estimation,
             retry_failed: self.retry_failed,
             max_cost: self.max_cost,
             ..EvalConfig::new(self.dataset.clone(), self.out.clone())

@@ -12,7 +12,7 @@ use step_llm::{
 };
 use step_planner::{
     ExamplePool, HandOver, Method, PipelineConfig, PlanResult, Planner, Propagation, SceneIndex,
-    Schedule, SimProfile, StateText,
+    Schedule, SimProfile, StateEstimation, StateText,
 };
 use step_sim::dataset::Dataset;
 use step_world::{State, StepAction, TaskSet};
@@ -43,7 +43,8 @@ pub struct PlanArgs {
     /// the hand-over's dataset). Needed for `--model sim` with --actions/--image.
     #[arg(long)]
     scenes: Option<PathBuf>,
-    /// `step` or `baseline`.
+    /// `step`, `baseline`, `step-verified` (STEP with each step checked by the rules and
+    /// one corrective re-ask) or `hybrid` (STEP's perception + the symbolic planner).
     #[arg(long, default_value = "step")]
     method: String,
     /// A model profile from step.toml, `sim` (the simulated model, which sees images
@@ -69,6 +70,11 @@ pub struct PlanArgs {
     /// compact (an extension).
     #[arg(long, default_value = "json")]
     state_text: StateText,
+    /// How the current state is estimated (step, step-verified, hybrid): chain (the
+    /// paper's regions → block questions → JSON) or one-call (an extension: the state
+    /// straight from the image).
+    #[arg(long, default_value = "chain")]
+    state_estimation: StateEstimation,
     /// Seed of the simulated model.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -126,6 +132,7 @@ pub fn run(args: &PlanArgs) -> Result<i32> {
         schedule: args.schedule,
         propagation: args.propagation,
         state_text: args.state_text,
+        state_estimation: args.state_estimation,
         ..PipelineConfig::default()
     };
     let step_config = StepConfig::discover(args.config.as_deref())?;
@@ -324,11 +331,28 @@ fn print_human(
             }
         }
     }
+    for (i, t) in r.rollouts.iter().enumerate() {
+        for v in &t.verification {
+            let what = if v.reasked {
+                "asked once for the remaining steps"
+            } else {
+                "the rollout's plan ends before it"
+            };
+            println!(
+                "verification: rollout {}, step {} `{}` rejected by the rules: {} ({what})",
+                i + 1,
+                v.step + 1,
+                v.action,
+                v.violation
+            );
+        }
+    }
     for f in &r.failures {
         let why = match f.kind {
             step_planner::FailureKind::Model => "the answer was rejected",
             step_planner::FailureKind::Call => "the call failed",
             step_planner::FailureKind::Input => "an input is missing",
+            step_planner::FailureKind::Unsolvable => "no plan from the estimated state",
         };
         println!(
             "stage failure: {} ({why}; asked {} time(s)): {}",

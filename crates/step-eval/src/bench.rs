@@ -28,7 +28,7 @@ use step_llm::{
 };
 use step_planner::{
     ExamplePool, HandOver, Method, PipelineConfig, PlanResult, Planner, Propagation, SIM_LABEL,
-    SceneIndex, Schedule, SimModel, SimProfile, StateText,
+    SceneIndex, Schedule, SimModel, SimProfile, StateEstimation, StateText,
 };
 use step_sim::dataset::{Dataset, GenerateConfig, generate};
 use step_world::TaskSet;
@@ -101,6 +101,8 @@ pub struct Mode {
     pub propagation: Propagation,
     /// How states are written.
     pub state_text: StateText,
+    /// How the current state is estimated.
+    pub state_estimation: StateEstimation,
 }
 
 impl Mode {
@@ -116,6 +118,7 @@ impl Mode {
             schedule,
             propagation,
             state_text,
+            state_estimation: StateEstimation::Chain,
         }
     }
 
@@ -125,17 +128,19 @@ impl Mode {
         self.method == Method::Step
             && self.propagation == Propagation::TwoStep
             && self.state_text == StateText::Json
+            && self.state_estimation == StateEstimation::Chain
     }
 }
 
 /// Every mode, in table order.
-pub const MODES: [Mode; 11] = [
+pub const MODES: [Mode; 14] = [
     Mode {
         label: "baseline",
         method: Method::Baseline,
         schedule: Schedule::Concurrent,
         propagation: Propagation::TwoStep,
         state_text: StateText::Json,
+        state_estimation: StateEstimation::Chain,
     },
     Mode::step(
         "step-sequential",
@@ -197,6 +202,30 @@ pub const MODES: [Mode; 11] = [
         Propagation::RuleGuided,
         StateText::Compact,
     ),
+    Mode {
+        label: "step-verified",
+        method: Method::StepVerified,
+        schedule: Schedule::Concurrent,
+        propagation: Propagation::TwoStep,
+        state_text: StateText::Json,
+        state_estimation: StateEstimation::Chain,
+    },
+    Mode {
+        label: "hybrid",
+        method: Method::Hybrid,
+        schedule: Schedule::Concurrent,
+        propagation: Propagation::TwoStep,
+        state_text: StateText::Json,
+        state_estimation: StateEstimation::Chain,
+    },
+    Mode {
+        label: "hybrid-one-call",
+        method: Method::Hybrid,
+        schedule: Schedule::Concurrent,
+        propagation: Propagation::TwoStep,
+        state_text: StateText::Json,
+        state_estimation: StateEstimation::OneCall,
+    },
 ];
 
 /// The measurements of one hand-over in one mode.
@@ -349,13 +378,13 @@ pub fn render_table(stats: &[ModeStats]) -> String {
     let seq = median("step-sequential");
     let mut to_base = Vec::new();
     let mut to_seq = Vec::new();
-    for s in stats.iter().filter(|s| s.mode.method == Method::Step) {
+    for s in stats.iter().filter(|s| s.mode.method != Method::Baseline) {
         to_base.push(format!(
             "{} {}",
             s.mode.label,
             show(ratio(Some(s.median_s), base))
         ));
-        if s.mode.label != "step-sequential" {
+        if s.mode.method == Method::Step && s.mode.label != "step-sequential" {
             to_seq.push(format!(
                 "{} {}",
                 s.mode.label,
@@ -393,6 +422,15 @@ pub fn render_table(stats: &[ModeStats]) -> String {
             "fastest STEP mode {} / baseline {}\n",
             f.mode.label,
             verdict(ratio(Some(f.median_s), base), 2.0)
+        ));
+    }
+    // Issue 14's target: hybrid ≤ 1.5 × baseline (its floor is the chain of task ∥
+    // state estimation; the planner takes milliseconds).
+    for s in stats.iter().filter(|s| s.mode.method == Method::Hybrid) {
+        out.push_str(&format!(
+            "{} / baseline {}\n",
+            s.mode.label,
+            verdict(ratio(Some(s.median_s), base), 1.5)
         ));
     }
     out
@@ -482,6 +520,7 @@ fn planner(
         schedule: mode.schedule,
         propagation: mode.propagation,
         state_text: mode.state_text,
+        state_estimation: mode.state_estimation,
         ..PipelineConfig::default()
     };
     Ok(Planner::llm(

@@ -320,6 +320,7 @@ pub async fn dry_run(config: &EvalConfig) -> Result<DryRun, EvalError> {
                     config.schedule,
                     config.propagation,
                     config.state_text,
+                    config.state_estimation,
                 );
                 set.spawn(async move {
                     let Some(inst) = ds.get(&unit.instance) else {
@@ -336,11 +337,13 @@ pub async fn dry_run(config: &EvalConfig) -> Result<DryRun, EvalError> {
                         pool,
                         pipeline,
                     )?;
-                    let method = if unit.method == "baseline" {
-                        Method::Baseline
-                    } else {
-                        Method::Step
-                    };
+                    let method =
+                        unit.method
+                            .parse::<Method>()
+                            .map_err(|message| EvalError::Config {
+                                field: "methods".into(),
+                                message,
+                            })?;
                     // A failed stage ends the unit as it would end the run's; what it
                     // sent until then is counted.
                     let _ = planner.run(method, &h).await;

@@ -100,6 +100,8 @@ struct Row {
     stage_failures: usize,
     /// (stage, attempts) of each failed stage.
     failed_stages: Vec<(String, u32)>,
+    /// `step-verified`: (rejected steps, corrective re-asks) over the unit's rollouts.
+    verification: (u32, u32),
     seconds: f64,
     calls: u64,
     tokens_in: u64,
@@ -119,6 +121,9 @@ fn load_rows(conn: &Connection, db: &Path) -> Result<Vec<Row>, EvalError> {
     let rows = stmt
         .query_map([], |r| {
             let metrics: Option<String> = r.get(6)?;
+            let plan = r
+                .get::<_, Option<String>>(13)?
+                .and_then(|p| serde_json::from_str::<PlanFailures>(&p).ok());
             let u = |i: usize| r.get::<_, i64>(i).map(|v| u64::try_from(v).unwrap_or(0));
             Ok(Row {
                 model: r.get(0)?,
@@ -129,11 +134,24 @@ fn load_rows(conn: &Connection, db: &Path) -> Result<Vec<Row>, EvalError> {
                 ok: r.get::<_, String>(5)? == "ok",
                 metrics: metrics.and_then(|m| serde_json::from_str(&m).ok()),
                 stage_failures: usize::try_from(u(7)?).unwrap_or(0),
-                failed_stages: r
-                    .get::<_, Option<String>>(13)?
-                    .and_then(|p| serde_json::from_str::<PlanFailures>(&p).ok())
-                    .map(|p| p.failures.into_iter().map(|f| (f.stage, f.asks)).collect())
+                failed_stages: plan
+                    .as_ref()
+                    .map(|p| {
+                        p.failures
+                            .iter()
+                            .map(|f| (f.stage.clone(), f.asks))
+                            .collect()
+                    })
                     .unwrap_or_default(),
+                verification: plan.as_ref().map_or((0, 0), |p| {
+                    let all = p.rollouts.iter().flat_map(|t| &t.verification);
+                    let (mut rejected, mut reasks) = (0, 0);
+                    for v in all {
+                        rejected += 1;
+                        reasks += u32::from(v.reasked);
+                    }
+                    (rejected, reasks)
+                }),
                 seconds: r.get(8)?,
                 calls: u(9)?,
                 tokens_in: u(10)?,
@@ -151,6 +169,15 @@ fn load_rows(conn: &Connection, db: &Path) -> Result<Vec<Row>, EvalError> {
 struct PlanFailures {
     #[serde(default)]
     failures: Vec<step_planner::StageFailure>,
+    #[serde(default)]
+    rollouts: Vec<TraceVerification>,
+}
+
+/// The part of a stored rollout trace the report needs.
+#[derive(Deserialize)]
+struct TraceVerification {
+    #[serde(default)]
+    verification: Vec<step_planner::Verification>,
 }
 
 /// Aggregates of a group of units.
@@ -239,22 +266,31 @@ fn int(x: usize) -> Value {
 /// The STEP rollouts used in the main table: the largest of the run.
 fn main_rollouts(rows: &[&Row]) -> u32 {
     rows.iter()
-        .filter(|r| r.method == "step")
+        .filter(|r| has_rollouts(&r.method))
         .map(|r| r.rollouts)
         .max()
         .unwrap_or(0)
 }
 
+/// `step` and `step-verified`: the methods with a rollouts setting.
+fn has_rollouts(method: &str) -> bool {
+    method
+        .parse::<step_planner::Method>()
+        .is_ok_and(|m| m.has_rollouts())
+}
+
 fn in_main(r: &Row, step_r: u32) -> bool {
-    r.method != "step" || r.rollouts == step_r
+    !has_rollouts(&r.method) || r.rollouts == step_r
 }
 
 fn method_order(m: &str) -> u8 {
     match m {
         "baseline" => 0,
         "step" => 1,
-        "oracle" => 2,
-        _ => 3,
+        "step-verified" => 2,
+        "hybrid" => 3,
+        "oracle" => 4,
+        _ => 5,
     }
 }
 
@@ -500,6 +536,15 @@ fn build(rows: &[Row], run: &str) -> Report {
         .to_vec(),
         rows: Vec::new(),
     };
+    // The extensions' columns, only in runs that have them.
+    let extra: Vec<&str> = ["step-verified", "hybrid"]
+        .into_iter()
+        .filter(|m| rows.iter().any(|r| r.method == *m))
+        .collect();
+    for m in &extra {
+        cmp.columns.push(format!("Exec. % {m}"));
+        cmp.columns.push(format!("Final err. {m}"));
+    }
     for (model, label) in &models {
         let mine: Vec<&Row> = rows.iter().filter(|r| r.model == *model).collect();
         let step_r = main_rollouts(&mine);
@@ -515,7 +560,7 @@ fn build(rows: &[Row], run: &str) -> Report {
         } else {
             of("step")
         };
-        cmp.rows.push(vec![
+        let mut row = vec![
             Value::from(model.as_str()),
             Value::from(label.as_str()),
             num(mean(&base.exec)),
@@ -523,9 +568,63 @@ fn build(rows: &[Row], run: &str) -> Report {
             num(mean(&base.fe)),
             num(mean(&step.fe)),
             num(mean(&step.task)),
-        ]);
+        ];
+        for m in &extra {
+            let a = of(m);
+            row.push(num(mean(&a.exec)));
+            row.push(num(mean(&a.fe)));
+        }
+        cmp.rows.push(row);
     }
     tables.push(cmp);
+
+    // `step-verified`: how often the rules rejected a step, and the re-asks it cost.
+    let verified: Vec<&Row> = rows
+        .iter()
+        .filter(|r| r.method == "step-verified")
+        .collect();
+    if !verified.is_empty() {
+        let mut t = Table {
+            name: "verification".into(),
+            title: "step-verified: steps the rules rejected, and corrective re-asks".into(),
+            caption: "per model and completion, over every rollout: each predicted step is checked against the world rules from the propagated state; the first rejected step of a rollout is re-asked once (stage `action_correction`, counted in the calls of the runtime table); a step rejected after that ends the rollout's plan".into(),
+            columns: [
+                "Model",
+                "Compl. %",
+                "n",
+                "Units with a rejection",
+                "Rejected steps",
+                "Corrective re-asks",
+                "Plans cut",
+            ]
+            .map(String::from)
+            .to_vec(),
+            rows: Vec::new(),
+        };
+        for (model, _) in &models {
+            for &c in &completions {
+                let mine: Vec<&&Row> = verified
+                    .iter()
+                    .filter(|r| r.model == *model && r.completion == c)
+                    .collect();
+                if mine.is_empty() {
+                    continue;
+                }
+                let rejected: u32 = mine.iter().map(|r| r.verification.0).sum();
+                let reasks: u32 = mine.iter().map(|r| r.verification.1).sum();
+                t.rows.push(vec![
+                    Value::from(model.as_str()),
+                    Value::from(c),
+                    int(mine.len()),
+                    int(mine.iter().filter(|r| r.verification.0 > 0).count()),
+                    Value::from(rejected),
+                    Value::from(reasks),
+                    Value::from(rejected - reasks),
+                ]);
+            }
+        }
+        tables.push(t);
+    }
 
     // Failures, by stage: never folded into a metric, so shown on their own.
     let mut fails = Table {
@@ -645,6 +744,9 @@ fn config_notes(conn: &Connection) -> Vec<String> {
     }
     if let Some(Value::String(mode)) = cfg.get("propagation") {
         notes.push(format!("Extension: STEP's state propagation was `{mode}` (--propagation), not the paper's two-step propagation."));
+    }
+    if let Some(Value::String(how)) = cfg.get("state_estimation") {
+        notes.push(format!("Extension: the current state was estimated by `{how}` (--state-estimation), not the paper's chain of questions."));
     }
     if let Some(Value::String(text)) = cfg.get("state_text") {
         notes.push(format!("Extension: STEP's states were written in the `{text}` form (--state-text), not the paper's JSON."));

@@ -60,7 +60,8 @@ use step_llm::{
 };
 use step_planner::{
     ExamplePool, FailureKind, Method, ORACLE_LABEL, PipelineConfig, PlanResult, Planner,
-    PlannerError, Propagation, SIM_LABEL, SceneIndex, Schedule, SimProfile, StateText,
+    PlannerError, Propagation, SIM_LABEL, SceneIndex, Schedule, SimProfile, StateEstimation,
+    StateText,
 };
 use step_sim::dataset::{Dataset, Instance};
 use step_world::TaskSet;
@@ -120,6 +121,9 @@ pub struct EvalConfig {
     pub propagation: Propagation,
     /// How states are written in STEP's prompts and answers (`--state-text`).
     pub state_text: StateText,
+    /// How STEP, step-verified and hybrid estimate the current state
+    /// (`--state-estimation`; output-changing unless the paper's chain).
+    pub state_estimation: StateEstimation,
     /// Also run again the units with a model failure (a stage whose answer stayed
     /// invalid) or a failed planner run, asking afresh for the failed stages
     /// (`--retry-failed`). Pending units are always retried.
@@ -151,6 +155,7 @@ impl EvalConfig {
             schedule: Schedule::default(),
             propagation: Propagation::default(),
             state_text: StateText::default(),
+            state_estimation: StateEstimation::default(),
             retry_failed: false,
             max_cost: None,
         }
@@ -357,6 +362,9 @@ pub fn plan_units(config: &EvalConfig, instances: &[&Instance]) -> Vec<Unit> {
                     let m = m.trim().to_ascii_lowercase();
                     if m == "baseline" {
                         push(model, &inst.id, c, "baseline", 1);
+                    } else if m == Method::Hybrid.as_str() {
+                        // No rollouts: one unit, like the oracle's.
+                        push(model, &inst.id, c, &m, 0);
                     } else {
                         for &r in &config.rollouts {
                             push(model, &inst.id, c, &m, r);
@@ -406,6 +414,12 @@ pub(crate) fn fingerprint(
     }
     if config.state_text != StateText::Json {
         f.insert("state_text".into(), json!(config.state_text.to_string()));
+    }
+    if config.state_estimation != StateEstimation::Chain {
+        f.insert(
+            "state_estimation".into(),
+            json!(config.state_estimation.to_string()),
+        );
     }
     Ok(f)
 }
@@ -529,6 +543,7 @@ struct Ctx {
     schedule: Schedule,
     propagation: Propagation,
     state_text: StateText,
+    state_estimation: StateEstimation,
     /// The real models with the cache in refresh mode (`--retry-failed`).
     fresh: BTreeMap<String, Arc<dyn ChatModel>>,
     /// Per unit to retry with `--retry-failed`: the request hashes of its failed
@@ -650,6 +665,7 @@ pub(crate) fn unit_pipeline_config(
     schedule: Schedule,
     propagation: Propagation,
     state_text: StateText,
+    state_estimation: StateEstimation,
 ) -> PipelineConfig {
     PipelineConfig {
         max_rollouts: unit.rollouts.max(1),
@@ -658,6 +674,7 @@ pub(crate) fn unit_pipeline_config(
         schedule,
         propagation,
         state_text,
+        state_estimation,
         ..PipelineConfig::default()
     }
 }
@@ -696,6 +713,7 @@ async fn run_unit(ctx: Arc<Ctx>, unit: Unit, recorder: Recorder) -> Outcome {
         ctx.schedule,
         ctx.propagation,
         ctx.state_text,
+        ctx.state_estimation,
     );
     let planner = match out.unit.model.as_str() {
         ORACLE_MODEL => Ok(Planner::oracle(Arc::clone(&ctx.tasks))),
@@ -744,10 +762,14 @@ async fn run_unit(ctx: Arc<Ctx>, unit: Unit, recorder: Recorder) -> Outcome {
             return out;
         }
     };
-    let method = if out.unit.method == "baseline" {
-        Method::Baseline
-    } else {
-        Method::Step
+    let method = match out.unit.method.parse::<Method>() {
+        Ok(m) => m,
+        // `oracle` units: the oracle planner ignores the method.
+        Err(_) if out.unit.method == "oracle" => Method::Step,
+        Err(e) => {
+            out.plan = Err(e);
+            return out;
+        }
     };
     let started = Instant::now();
     let result = planner.run(method, &h).await;
@@ -1139,6 +1161,7 @@ pub async fn run_eval_until(
         schedule: config.schedule,
         propagation: config.propagation,
         state_text: config.state_text,
+        state_estimation: config.state_estimation,
         fresh,
         refresh,
     });

@@ -2,7 +2,8 @@
 //! that no request shows — the instance's true task, the steps after the cut (and so
 //! the completion fraction), the later states and their images — and every simulated
 //! answer, every request and stage of the trace, and every plan stays byte-identical,
-//! for each stage of STEP in each propagation mode and for the baseline.
+//! for each stage of STEP in each propagation mode, for `step-verified` (its corrective
+//! re-asks too), `hybrid` and the baseline.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::collections::BTreeSet;
@@ -196,6 +197,9 @@ fn hidden_truth_changes_nothing_a_model_answers() {
         (Method::Step, Propagation::Fused),
         (Method::Step, Propagation::Batched),
         (Method::Step, Propagation::RuleGuided),
+        (Method::StepVerified, Propagation::TwoStep),
+        (Method::StepVerified, Propagation::Batched),
+        (Method::Hybrid, Propagation::TwoStep),
     ];
     let mut stages = BTreeSet::new();
     for ((id, k, other), pct_b) in chosen.iter().zip(&pcts) {
@@ -240,6 +244,7 @@ fn hidden_truth_changes_nothing_a_model_answers() {
         stage::PROPAGATION_FUSED,
         stage::PROPAGATION_BATCHED,
         stage::PROPAGATION_CHOICE,
+        stage::ACTION_CORRECTION,
     ] {
         assert!(stages.contains(s), "{s} was never asked: {stages:?}");
     }

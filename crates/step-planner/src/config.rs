@@ -30,6 +30,13 @@ pub mod stage {
     pub const PROPAGATION_BATCHED: &str = "propagation_batched";
     /// Rule-guided propagation **\[ext\]**: one of the rules' outcomes, by number.
     pub const PROPAGATION_CHOICE: &str = "propagation_choice";
+    /// `step-verified` **\[ext\]**: the corrective re-ask after a step the rules reject.
+    pub const ACTION_CORRECTION: &str = "action_correction";
+    /// `hybrid` **\[ext\]**: the symbolic planner from the estimated state (no model
+    /// call; a stage only so that an unsolvable estimate is a recorded failure).
+    pub const SYMBOLIC_PLANNING: &str = "symbolic_planning";
+    /// One-call state estimation **\[ext\]**: the state straight from the image.
+    pub const STATE_DIRECT: &str = "state_direct";
 }
 
 /// How the state after each predicted action is asked for. Every mode but the paper's
@@ -95,6 +102,27 @@ impl StateText {
         }
     }
 }
+
+/// How the current state is estimated from the image. [`Self::OneCall`] changes the
+/// queries, hence the outputs, is off by default and is named in
+/// [`crate::PlanResult::options`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StateEstimation {
+    /// The paper's chain of thought: the blocks' regions, then the five block questions
+    /// (concurrently), then the JSON state — three calls on the chain.
+    #[default]
+    Chain,
+    /// **\[ext\]** One call: the state straight from the image (with the same example
+    /// images and states as the regions query). One round trip instead of three, but
+    /// the model no longer reasons block by block before it writes the state.
+    OneCall,
+}
+
+text_enum!(StateEstimation, "state estimation", {
+    Chain => "chain",
+    OneCall => "one-call",
+});
 
 /// The order in which STEP's independent queries are sent. It never changes a
 /// [`crate::PlanResult`] (same requests, same answers), only how long a hand-over takes, so it is
@@ -196,10 +224,12 @@ pub struct PipelineConfig {
     pub propagation: Propagation,
     /// How states are written in prompts and answers (default: the paper's JSON).
     pub state_text: StateText,
+    /// How the current state is estimated (default: the paper's chain of questions).
+    pub state_estimation: StateEstimation,
 }
 
 /// The per-stage token limits used when [`PipelineConfig::max_tokens`] is None.
-pub const DEFAULT_MAX_TOKENS: [(&str, u32); 10] = [
+pub const DEFAULT_MAX_TOKENS: [(&str, u32); 12] = [
     (stage::TASK_ESTIMATION, 20),
     (stage::BLOCK_REGIONS, 200),
     (stage::BLOCK_QUESTION, 120),
@@ -210,6 +240,8 @@ pub const DEFAULT_MAX_TOKENS: [(&str, u32); 10] = [
     (stage::PROPAGATION_FUSED, 800),
     (stage::PROPAGATION_BATCHED, 8000),
     (stage::PROPAGATION_CHOICE, 10),
+    (stage::ACTION_CORRECTION, 800),
+    (stage::STATE_DIRECT, 600),
 ];
 
 pub(crate) fn default_max_tokens(stage_name: &str) -> u32 {
@@ -237,6 +269,7 @@ impl Default for PipelineConfig {
             given_state: false,
             propagation: Propagation::TwoStep,
             state_text: StateText::Json,
+            state_estimation: StateEstimation::Chain,
         }
     }
 }

@@ -47,12 +47,14 @@ pub mod rollout;
 pub mod sim;
 pub mod stream;
 
-pub use config::{DEFAULT_MAX_TOKENS, PipelineConfig, Propagation, Schedule, StateText, stage};
+pub use config::{
+    DEFAULT_MAX_TOKENS, PipelineConfig, Propagation, Schedule, StateEstimation, StateText, stage,
+};
 pub use error::{ParseError, PlannerError};
 pub use input::{Example, ExamplePool, HandOver};
 pub use oracle::{ORACLE_LABEL, run_oracle};
 pub use pipeline::Pipeline;
 pub use planner::{Method, Planner, SIM_LABEL};
 pub use prompts::Prompts;
-pub use result::{FailureKind, PlanResult, RolloutTrace, StageFailure};
+pub use result::{FailureKind, PlanResult, RolloutTrace, StageFailure, Verification};
 pub use sim::{SIM_ENDPOINT, SceneIndex, SimModel, SimProfile};

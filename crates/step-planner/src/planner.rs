@@ -26,9 +26,34 @@ pub enum Method {
     Step,
     /// The AntGPT-style baseline: task estimation, one action prediction.
     Baseline,
+    /// **\[ext\]** STEP whose predicted steps are checked against the world rules from
+    /// the propagated state; the first rejected step triggers one corrective re-ask
+    /// (the violation shown, the remaining steps asked for from there).
+    StepVerified,
+    /// **\[ext\]** Perception plus symbolic planning: STEP's task and state estimation
+    /// (the same prompts), then the optimal symbolic planner from the estimated state
+    /// to the estimated task's goal. No rollouts.
+    Hybrid,
 }
 
-crate::text_enum!(Method, "method", { Step => "step", Baseline => "baseline" });
+crate::text_enum!(Method, "method", {
+    Step => "step",
+    Baseline => "baseline",
+    StepVerified => "step-verified",
+    Hybrid => "hybrid",
+});
+
+impl Method {
+    /// Whether the method runs rollouts (and so has a rollouts setting per unit).
+    pub const fn has_rollouts(self) -> bool {
+        matches!(self, Method::Step | Method::StepVerified)
+    }
+
+    /// Whether the method estimates the current state.
+    pub const fn estimates_state(self) -> bool {
+        !matches!(self, Method::Baseline)
+    }
+}
 
 /// An estimator: the `llm` family (any model, including `sim`) or the oracle.
 #[derive(Clone)]
@@ -102,6 +127,8 @@ impl Planner {
     pub async fn run(&self, method: Method, h: &HandOver) -> Result<PlanResult, PlannerError> {
         match (self, method) {
             (Planner::Llm(p), Method::Step) => p.run_step(h).await,
+            (Planner::Llm(p), Method::StepVerified) => p.run_step_verified(h).await,
+            (Planner::Llm(p), Method::Hybrid) => p.run_hybrid(h).await,
             (Planner::Llm(p), Method::Baseline) => p.run_baseline(h).await,
             (Planner::Oracle { tasks, solve }, _) => run_oracle(tasks, h, solve),
         }

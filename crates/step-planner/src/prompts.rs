@@ -18,7 +18,7 @@ use step_llm::{Message, Part, Role};
 use crate::error::PlannerError;
 
 /// The template files, by name.
-pub const TEMPLATE_NAMES: [&str; 11] = [
+pub const TEMPLATE_NAMES: [&str; 13] = [
     "workstation.j2",
     "task_estimation.j2",
     "block_regions.j2",
@@ -30,9 +30,11 @@ pub const TEMPLATE_NAMES: [&str; 11] = [
     "propagation_fused.j2",
     "propagation_batched.j2",
     "propagation_choice.j2",
+    "action_correction.j2",
+    "state_direct.j2",
 ];
 
-const BUILTIN: [(&str, &str); 11] = [
+const BUILTIN: [(&str, &str); 13] = [
     (
         "workstation.j2",
         include_str!("../../../scenarios/blocks/prompts/workstation.j2"),
@@ -76,6 +78,14 @@ const BUILTIN: [(&str, &str); 11] = [
     (
         "propagation_choice.j2",
         include_str!("../../../scenarios/blocks/prompts/propagation_choice.j2"),
+    ),
+    (
+        "action_correction.j2",
+        include_str!("../../../scenarios/blocks/prompts/action_correction.j2"),
+    ),
+    (
+        "state_direct.j2",
+        include_str!("../../../scenarios/blocks/prompts/state_direct.j2"),
     ),
 ];
 

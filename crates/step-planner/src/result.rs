@@ -27,6 +27,31 @@ pub struct RolloutTrace {
     /// world rules reject (flagged without a model call; the state stays unchanged).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub rejected: Vec<usize>,
+    /// `step-verified` **\[ext\]**: the predicted steps the world rules rejected from
+    /// the propagated state, in order (at most two: the one that triggered the corrective
+    /// re-ask, and one in the corrected steps, where the rollout's plan was cut).
+    /// `predicted` then holds the steps actually propagated: the accepted prefix and
+    /// the corrected remainder.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub verification: Vec<Verification>,
+}
+
+/// A predicted step the world rules rejected from the propagated state
+/// (`step-verified`), and what was done about it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Verification {
+    /// Its index in the rollout's steps (after earlier corrections).
+    pub step: usize,
+    /// The rejected step.
+    pub action: StepAction,
+    /// The rules' reason ([`step_world::rules::explain`]), as shown to the model.
+    pub violation: String,
+    /// The steps the model had predicted from there on, the rejected one first, now
+    /// replaced.
+    pub dropped: Vec<StepAction>,
+    /// Whether a corrective re-ask was sent (false: the one re-ask was spent, and the
+    /// rollout's plan ends before this step).
+    pub reasked: bool,
 }
 
 /// Why a stage failed. Only a [`FailureKind::Model`] failure is an answer the model
@@ -43,6 +68,10 @@ pub enum FailureKind {
     /// The hand-over lacks an input the configuration asked for (an ablation's given
     /// task or state).
     Input,
+    /// `hybrid` **\[ext\]**: the symbolic planner found no plan from the estimated
+    /// state (an illegal state, or the goal unreachable from it); the error keeps the
+    /// reason and `raw_output` the estimated state.
+    Unsolvable,
 }
 
 impl FailureKind {
@@ -74,7 +103,7 @@ pub struct StageFailure {
 /// The output of one planner run on one hand-over.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlanResult {
-    /// `step`, `baseline` or `oracle`.
+    /// `step`, `step-verified`, `hybrid`, `baseline` or `oracle`.
     pub method: String,
     /// The estimated task (None if task estimation failed).
     pub task: Option<String>,

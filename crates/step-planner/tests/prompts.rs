@@ -54,6 +54,97 @@ async fn every_query_as_sent() {
     }
 }
 
+/// `hybrid` and `step-verified` **[ext]** send the paper's queries unchanged: each of
+/// their requests of a stage STEP has is checked against STEP's snapshot of it (the
+/// same snapshot names as [`every_query_as_sent`]); the corrective re-ask and the
+/// one-call state estimation have snapshots of their own.
+#[tokio::test]
+async fn the_extensions_send_step_s_queries_and_their_own() {
+    use step_planner::{StateEstimation, stage};
+    let ts = tasks();
+    let (h, truth) = case(&ts, "Bridge", 4);
+    let (_, states) = sequence(&ts, "Bridge");
+    let cfg = step_planner::PipelineConfig {
+        n: 1,
+        max_rollouts: 1,
+        task_examples: 2,
+        action_examples: 1,
+        propagation_examples: 1,
+        ..Default::default()
+    };
+    // hybrid: STEP's four perception queries.
+    let model = std::sync::Arc::new(oracle_script(
+        &truth,
+        truth.remaining[..1].to_vec(),
+        states.clone(),
+    ));
+    let (p, _) = pipeline(model.clone(), cfg.clone());
+    p.run_hybrid(&h).await.unwrap();
+    let mut seen = BTreeMap::new();
+    for r in model.requests() {
+        seen.entry(r.stage.clone()).or_insert(r);
+    }
+    assert_eq!(seen.len(), 4, "{:?}", seen.keys());
+    for (stage, r) in seen {
+        let text = message_preview(&r.messages[0]);
+        let schema = r.json_schema.as_ref().map(|s| s.name.clone());
+        insta::assert_snapshot!(
+            stage.clone(),
+            format!("json_schema: {schema:?}\n---\n{text}")
+        );
+    }
+    // step-verified: a first predicted step the rules reject (a place with a free arm),
+    // then STEP's queries and the corrective re-ask.
+    let bad = "Left: Stand block 1 | Right: Idle";
+    let script = oracle_script(&truth, truth.remaining[..1].to_vec(), states.clone());
+    let model = std::sync::Arc::new(Recording::new(std::sync::Arc::new(
+        Override::new(script)
+            .on(stage::ACTION_PREDICTION, bad)
+            .on(stage::ACTION_CORRECTION, &truth.remaining[0].to_string()),
+    )));
+    let (p, _) = pipeline(model.clone(), cfg.clone());
+    let r = p.run_step_verified(&h).await.unwrap();
+    assert_eq!(r.rollouts[0].verification.len(), 1);
+    let mut seen = BTreeMap::new();
+    for r in model.take() {
+        seen.entry(r.stage.clone()).or_insert(r);
+    }
+    assert_eq!(seen.len(), 8, "{:?}", seen.keys());
+    for (stage, r) in seen {
+        let text = message_preview(&r.messages[0]);
+        let schema = r.json_schema.as_ref().map(|s| s.name.clone());
+        insta::assert_snapshot!(
+            stage.clone(),
+            format!("json_schema: {schema:?}\n---\n{text}")
+        );
+    }
+    // One-call state estimation.
+    let model = std::sync::Arc::new(Recording::new(std::sync::Arc::new(oracle_script(
+        &truth,
+        truth.remaining[..1].to_vec(),
+        states,
+    ))));
+    let (p, _) = pipeline(
+        model.clone(),
+        step_planner::PipelineConfig {
+            state_estimation: StateEstimation::OneCall,
+            ..cfg
+        },
+    );
+    let _ = p.run_hybrid(&h).await.unwrap();
+    let direct = model
+        .take()
+        .into_iter()
+        .find(|r| r.stage == stage::STATE_DIRECT)
+        .unwrap();
+    let text = message_preview(&direct.messages[0]);
+    let schema = direct.json_schema.as_ref().map(|s| s.name.clone());
+    insta::assert_snapshot!(
+        "state_direct",
+        format!("json_schema: {schema:?}\n---\n{text}")
+    );
+}
+
 /// The queries of the output-changing modes **[ext]**, and the compact state text in the
 /// paper's queries, from the simulated model's run.
 #[tokio::test]

@@ -41,13 +41,15 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use step_llm::ModelRunner;
-use step_world::{State, StepAction, Task, TaskSet};
+use step_world::rules::explain;
+use step_world::solver::{SolveOptions, solve};
+use step_world::{State, StepAction, Task, TaskSet, outcomes};
 
-use crate::config::{PipelineConfig, Propagation, Schedule, StateText};
+use crate::config::{PipelineConfig, Propagation, Schedule, StateEstimation, StateText};
 use crate::error::PlannerError;
 use crate::input::{ExamplePool, HandOver};
 use crate::prompts::Prompts;
-use crate::result::{FailureKind, PlanResult, RolloutTrace, StageFailure};
+use crate::result::{FailureKind, PlanResult, RolloutTrace, StageFailure, Verification};
 use crate::rollout::{keep_until_first_min, params_between};
 use prefetch::{Prefetch, PropKey};
 
@@ -135,11 +137,37 @@ impl Pipeline {
         if c.given_task {
             put("given_task", "ground truth".into());
         }
-        if c.given_state && method == "step" {
+        let rollouts = method == "step" || method == "step-verified";
+        let estimates_state = rollouts || method == "hybrid";
+        if c.given_state && estimates_state {
             put("given_state", "ground truth".into());
         }
         put("example_pool", pool_digest(&self.pool));
-        if method == "step" {
+        // Named only when not the paper's chain of questions.
+        if estimates_state && !c.given_state && c.state_estimation != StateEstimation::Chain {
+            put("state_estimation", c.state_estimation.to_string());
+        }
+        if method == "hybrid" {
+            put("state_examples", c.state_examples.to_string());
+            if c.state_text != StateText::Json {
+                put("state_text", c.state_text.to_string());
+            }
+            let solve = hybrid_solve_options();
+            put(
+                "planner",
+                format!(
+                    "optimal A* ({:?} arms, max {} expansions)",
+                    solve.arms, solve.max_expansions
+                ),
+            );
+        }
+        if method == "step-verified" {
+            put(
+                "verification",
+                "world rules on the propagated states; one corrective re-ask".into(),
+            );
+        }
+        if rollouts {
             put("max_rollouts", c.max_rollouts.to_string());
             put("state_examples", c.state_examples.to_string());
             put("propagation_examples", c.propagation_examples.to_string());
@@ -175,8 +203,67 @@ impl Pipeline {
     /// STEP on one hand-over. Stage failures are in [`PlanResult::failures`]; an `Err`
     /// only for a broken template.
     pub async fn run_step(&self, h: &HandOver) -> Result<PlanResult, PlannerError> {
+        self.run_rollouts(h, false).await
+    }
+
+    /// `step-verified` **\[ext\]**: STEP, and each predicted step is checked against
+    /// the world rules from the state propagation has reached before it is propagated.
+    /// The first rejected step of a rollout triggers one corrective re-ask (the
+    /// violation shown, the remaining steps asked for from the state before it); a step
+    /// of the answer the rules reject again ends the rollout's plan before it. Each
+    /// rejection is in [`crate::RolloutTrace::verification`]; the re-ask is a call of
+    /// stage [`stage::ACTION_CORRECTION`](crate::stage::ACTION_CORRECTION).
+    pub async fn run_step_verified(&self, h: &HandOver) -> Result<PlanResult, PlannerError> {
+        self.run_rollouts(h, true).await
+    }
+
+    /// `hybrid` **\[ext\]**: the paper's task estimation ∥ state estimation (the same
+    /// queries as STEP's), then the optimal symbolic planner
+    /// ([`step_world::solver::solve`], symmetry-aware like the oracle) from the
+    /// estimated state to the estimated task's goal, with the assistance parameters of
+    /// every step. An estimated state the planner cannot solve (illegal, or the goal
+    /// unreachable from it) is a [`FailureKind::Unsolvable`] failure of stage
+    /// [`stage::SYMBOLIC_PLANNING`](crate::stage::SYMBOLIC_PLANNING) that keeps the
+    /// state and the reason; the plan is then empty, and says why.
+    pub async fn run_hybrid(&self, h: &HandOver) -> Result<PlanResult, PlannerError> {
         check_png(&h.image_png)?;
-        let mut out = self.empty_result("step");
+        let mut out = self.empty_result("hybrid");
+        let (task, state) = if self.config.schedule == Schedule::Sequential {
+            let task = self.estimate_task(h).await;
+            (task, self.estimate_state(h).await)
+        } else {
+            tokio::join!(self.estimate_task(h), self.estimate_state(h))
+        };
+        let (task, mut f1) = task?;
+        let (state, mut f2) = state?;
+        out.failures.append(&mut f1);
+        out.failures.append(&mut f2);
+        out.task = task.as_ref().map(|t| t.name.clone());
+        out.state = state;
+        let (Some(task), Some(state)) = (task, state) else {
+            return Ok(out);
+        };
+        match solve(&state, &task.relabeled, &hybrid_solve_options()) {
+            Ok(plan) => {
+                out.d_t = plan.states.iter().map(|s| task.distance(s)).collect();
+                out.params = plan.params.iter().copied().map(Some).collect();
+                out.steps = plan.steps;
+                out.states = plan.states;
+            }
+            Err(e) => out.failures.push(StageFailure {
+                stage: crate::config::stage::SYMBOLIC_PLANNING.to_string(),
+                error: format!("no plan to {} from the estimated state: {e}", task.name),
+                raw_output: Some(state.to_json_pretty()),
+                asks: 0,
+                kind: FailureKind::Unsolvable,
+            }),
+        }
+        Ok(out)
+    }
+
+    async fn run_rollouts(&self, h: &HandOver, verify: bool) -> Result<PlanResult, PlannerError> {
+        check_png(&h.image_png)?;
+        let mut out = self.empty_result(if verify { "step-verified" } else { "step" });
         let (task, state, first) = match self.config.schedule {
             Schedule::Sequential => {
                 let task = self.estimate_task(h).await;
@@ -217,7 +304,8 @@ impl Pipeline {
         // A template error in the early prediction surfaces where the sequential
         // schedule would meet it: at the first rollout.
         let first = first.transpose()?;
-        self.rollouts(h, task, state, first, &mut out).await?;
+        self.rollouts(h, task, state, first, verify, &mut out)
+            .await?;
         Ok(out)
     }
 
@@ -246,6 +334,7 @@ impl Pipeline {
         task: &Task,
         estimated: State,
         mut first: Option<Result<Vec<StepAction>, StageFailure>>,
+        verify: bool,
         out: &mut PlanResult,
     ) -> Result<(), PlannerError> {
         let mut history = h.actions.clone();
@@ -276,7 +365,7 @@ impl Pipeline {
                 }
                 None => self.predict_actions(task, &history, None).await?,
             };
-            let predicted = match prediction {
+            let mut predicted = match prediction {
                 Ok(p) => p,
                 Err(fail) => {
                     out.failures.push(fail);
@@ -292,61 +381,135 @@ impl Pipeline {
                 kept: 0,
                 stopped_early: false,
                 rejected: Vec::new(),
+                verification: Vec::new(),
             };
             let mut prop_history = history.clone();
             let mut failed = false;
+            // `step-verified`: whether this rollout's one corrective re-ask is spent.
+            let mut corrected = false;
             if self.config.schedule.speculative() && rollout + 1 < self.config.max_rollouts {
                 self.speculate_next_rollout(task, &history, current, &predicted, &mut prefetch);
             }
             if self.config.propagation == Propagation::Batched {
-                let batch = self.propagate_batched(task, &history, &current, &predicted);
-                match prefetch.alongside(batch).await? {
-                    Ok(list) => {
-                        for p in list {
-                            trace.descriptions.push(p.description);
-                            trace.d_t.push(task.distance(&p.state));
-                            trace.states.push(p.state);
+                // Batched: the whole rollout in one answer; under verification, the
+                // steps are checked along the batch's states, and a corrected
+                // remainder is propagated in a second batch.
+                let mut from = 0;
+                loop {
+                    let mut hist = history.clone();
+                    hist.extend(predicted.iter().take(from).copied());
+                    let start = trace.states.last().copied().unwrap_or(current);
+                    let rest = predicted.get(from..).unwrap_or_default();
+                    let batch = self.propagate_batched(task, &hist, &start, rest);
+                    match prefetch.alongside(batch).await? {
+                        Ok(list) => {
+                            for p in list {
+                                trace.descriptions.push(p.description);
+                                trace.d_t.push(task.distance(&p.state));
+                                trace.states.push(p.state);
+                            }
+                        }
+                        Err(fail) => {
+                            out.failures.push(fail);
+                            failed = true;
+                            break;
                         }
                     }
-                    Err(fail) => {
-                        out.failures.push(fail);
-                        failed = true;
+                    if !verify {
+                        break;
+                    }
+                    let bad = (from..predicted.len()).find_map(|j| {
+                        let (state, action) = (trace.states.get(j)?, predicted.get(j)?);
+                        violation(state, action).map(|v| (j, *state, v))
+                    });
+                    let Some((j, before, violation)) = bad else {
+                        break;
+                    };
+                    trace.states.truncate(j + 1);
+                    trace.d_t.truncate(j + 1);
+                    trace.descriptions.truncate(j);
+                    let mut hist = history.clone();
+                    hist.extend(predicted.iter().take(j).copied());
+                    let verdict = self
+                        .verify_reject(
+                            task,
+                            &hist,
+                            &before,
+                            j,
+                            violation,
+                            &mut predicted,
+                            &mut corrected,
+                            &mut trace,
+                        )
+                        .await?;
+                    match verdict {
+                        Verdict::Corrected => from = j,
+                        Verdict::Cut => break,
+                        Verdict::Failed(fail) => {
+                            out.failures.push(fail);
+                            failed = true;
+                            break;
+                        }
                     }
                 }
             }
             // Batched: nothing left to propagate one by one.
-            let one_by_one: &[StepAction] = if self.config.propagation == Propagation::Batched {
-                &[]
-            } else {
-                &predicted
-            };
-            for (j, action) in one_by_one.iter().enumerate() {
+            let mut j = 0;
+            while self.config.propagation != Propagation::Batched {
+                let Some(action) = predicted.get(j).copied() else {
+                    break;
+                };
                 if self.config.early_stop && trace.d_t.last() == Some(&0) {
                     trace.stopped_early = j < predicted.len();
                     break;
                 }
                 let before = trace.states.last().copied().unwrap_or(current);
+                if verify && let Some(v) = violation(&before, &action) {
+                    let verdict = self
+                        .verify_reject(
+                            task,
+                            &prop_history,
+                            &before,
+                            j,
+                            v,
+                            &mut predicted,
+                            &mut corrected,
+                            &mut trace,
+                        )
+                        .await?;
+                    match verdict {
+                        // Check the corrected step `j` in turn.
+                        Verdict::Corrected => continue,
+                        Verdict::Cut => break,
+                        Verdict::Failed(fail) => {
+                            out.failures.push(fail);
+                            failed = true;
+                            break;
+                        }
+                    }
+                }
                 let answer = if self.config.schedule.speculative() {
                     let key = PropKey {
                         history: prop_history.clone(),
                         state: before,
-                        action: *action,
+                        action,
                     };
                     if !prefetch.has(&key) {
                         // A wrong guess or the end of the guessed path: drop what is in
                         // flight and guess again from the model's state.
                         prefetch.cancel_running();
-                        self.speculate(task, &prop_history, before, &predicted[j..], &mut prefetch);
+                        let rest = predicted.get(j..).unwrap_or_default();
+                        self.speculate(task, &prop_history, before, rest, &mut prefetch);
                     }
                     match prefetch.take(&key).await {
                         Some(answer) => answer,
                         None => {
-                            let ask = self.propagate(task, &prop_history, &before, action);
+                            let ask = self.propagate(task, &prop_history, &before, &action);
                             prefetch.alongside(ask).await
                         }
                     }
                 } else {
-                    self.propagate(task, &prop_history, &before, action).await
+                    self.propagate(task, &prop_history, &before, &action).await
                 };
                 match answer? {
                     Ok(p) => {
@@ -356,7 +519,7 @@ impl Pipeline {
                         trace.descriptions.push(p.description);
                         trace.d_t.push(task.distance(&p.state));
                         trace.states.push(p.state);
-                        prop_history.push(*action);
+                        prop_history.push(action);
                     }
                     Err(fail) => {
                         out.failures.push(fail);
@@ -364,6 +527,7 @@ impl Pipeline {
                         break;
                     }
                 }
+                j += 1;
             }
             // A failed propagation: the states so far are truncated as usual, and no
             // further rollout is attempted.
@@ -396,6 +560,82 @@ impl Pipeline {
         }
         Ok(())
     }
+}
+
+/// What `step-verified` did about a rejected step.
+enum Verdict {
+    /// The corrective re-ask answered: the steps from the rejected one on are replaced.
+    Corrected,
+    /// The re-ask was spent already: the rollout's steps end before the rejected one.
+    Cut,
+    /// The corrective re-ask failed (its answer stayed invalid, or the call failed);
+    /// the rollout's steps end before the rejected one.
+    Failed(StageFailure),
+}
+
+impl Pipeline {
+    /// `step-verified`: the rules reject `predicted[j]` from `before` (reached after
+    /// `history`) because of `violation`. The first time in a rollout, the model is
+    /// asked once for the remaining steps from there; after that, the plan is cut.
+    #[allow(clippy::too_many_arguments)]
+    async fn verify_reject(
+        &self,
+        task: &Task,
+        history: &[StepAction],
+        before: &State,
+        j: usize,
+        violation: String,
+        predicted: &mut Vec<StepAction>,
+        corrected: &mut bool,
+        trace: &mut RolloutTrace,
+    ) -> Result<Verdict, PlannerError> {
+        let dropped: Vec<StepAction> = predicted.get(j..).unwrap_or_default().to_vec();
+        let Some(&action) = dropped.first() else {
+            return Ok(Verdict::Cut);
+        };
+        let reasked = !*corrected;
+        trace.verification.push(Verification {
+            step: j,
+            action,
+            violation: violation.clone(),
+            dropped,
+            reasked,
+        });
+        predicted.truncate(j);
+        if !reasked {
+            trace.predicted = predicted.clone();
+            return Ok(Verdict::Cut);
+        }
+        *corrected = true;
+        let verdict = match self
+            .correct_actions(task, history, before, &action, &violation)
+            .await?
+        {
+            Ok(steps) => {
+                predicted.extend(steps);
+                Verdict::Corrected
+            }
+            Err(fail) => Verdict::Failed(fail),
+        };
+        trace.predicted = predicted.clone();
+        Ok(verdict)
+    }
+}
+
+/// Why the world rules reject `action` from `state` (None: it has an outcome).
+fn violation(state: &State, action: &StepAction) -> Option<String> {
+    if !outcomes(state, action).is_empty() {
+        return None;
+    }
+    Some(explain(state, action).map_or_else(
+        || "no outcome under the world rules".to_string(),
+        |v| v.to_string(),
+    ))
+}
+
+/// The symbolic planner's bounds for `hybrid`: the oracle's.
+fn hybrid_solve_options() -> SolveOptions {
+    SolveOptions::default()
 }
 
 /// The failure of a stage asked to take a given value (an ablation) from a hand-over

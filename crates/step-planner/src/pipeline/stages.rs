@@ -14,7 +14,7 @@ use step_world::rules::explain;
 use step_world::{BlockId, State, StepAction, Task, outcomes, schema};
 
 use super::{Pipeline, Propagated, no_ground_truth, texts};
-use crate::config::{Propagation, Schedule, StateText, default_max_tokens, stage};
+use crate::config::{Propagation, Schedule, StateEstimation, StateText, default_max_tokens, stage};
 use crate::describe::describe_change;
 use crate::error::{ParseError, PlannerError};
 use crate::input::{Example, HandOver};
@@ -105,6 +105,24 @@ impl Pipeline {
                 .map(|e| json!({"state_text": e.current_state().map(|s| text.render(s))}))
                 .collect::<Vec<_>>(),
         });
+        if self.config.state_estimation == StateEstimation::OneCall {
+            let message = self.prompts.render("state_direct.j2", &ctx, &images)?;
+            let history = h.actions.clone();
+            let parse = move |raw: &str| parse_state_as(raw, &history, text);
+            let state = self
+                .ask(Ask {
+                    stage: stage::STATE_DIRECT,
+                    message,
+                    schema: text == StateText::Json,
+                    parse: &parse,
+                    sink: None,
+                })
+                .await;
+            return Ok(match state {
+                Ok(s) => (Some(s), Vec::new()),
+                Err(f) => (None, vec![f]),
+            });
+        }
         let message = self.prompts.render("block_regions.j2", &ctx, &images)?;
         let regions = match self
             .ask(Ask {
@@ -218,6 +236,48 @@ impl Pipeline {
                 schema: false,
                 parse: &parse,
                 sink,
+            })
+            .await)
+    }
+
+    /// `step-verified`'s corrective re-ask: `action`, the next step after `history`
+    /// from `state`, breaks the rules (`violation`); the remaining steps from `state`.
+    pub(super) async fn correct_actions(
+        &self,
+        task: &Task,
+        history: &[StepAction],
+        state: &State,
+        action: &StepAction,
+        violation: &str,
+    ) -> Result<Result<Vec<StepAction>, StageFailure>, PlannerError> {
+        let text = self.config.state_text;
+        let ctx = json!({
+            "task": task.name,
+            "compact": text == StateText::Compact,
+            "history": texts(history),
+            "state_text": text.render(state),
+            "action": action.to_string(),
+            "violation": violation,
+        });
+        let message = self
+            .prompts
+            .render("action_correction.j2", &ctx, &BTreeMap::new())?;
+        let parse = |raw: &str| {
+            let steps = parse_actions(raw)?;
+            if steps.is_empty() {
+                return Err(ParseError::Empty {
+                    raw: raw.to_string(),
+                });
+            }
+            Ok(steps)
+        };
+        Ok(self
+            .ask(Ask {
+                stage: stage::ACTION_CORRECTION,
+                message,
+                schema: false,
+                parse: &parse,
+                sink: None,
             })
             .await)
     }

@@ -322,7 +322,23 @@ impl SimModel {
                 None => CANNOT_SEE.to_string(),
             },
             Asked::Format { descriptions, text } => format_state(descriptions, *text),
+            // The same per-attribute errors as the block questions, in one answer.
+            Asked::Direct { image, text } => match self.see(*image) {
+                Some(scene) => {
+                    let descriptions: Vec<String> = BlockId::ALL
+                        .into_iter()
+                        .map(|b| {
+                            let mut bs = *scene.block(b);
+                            self.perceive(&mut bs, d);
+                            block_lines(&bs)
+                        })
+                        .collect();
+                    format_state(&descriptions, *text)
+                }
+                None => CANNOT_SEE.to_string(),
+            },
             Asked::Actions { task, history } => self.predict(task, history, d),
+            Asked::Correct { task, state, .. } => self.correct(task, state, d),
             Asked::Propagate {
                 kind,
                 task,
@@ -403,11 +419,28 @@ impl SimModel {
             return format!("I do not know how to build `{task}`.");
         };
         let believed = believed_state(&t.relabeled, history);
+        self.plan_with_errors(&believed, &t.relabeled, d)
+    }
+
+    /// The corrective re-ask: a plan from the state the prompt shows (the pipeline's
+    /// own propagated state, not the truth), with the same error profile as
+    /// [`Self::predict`].
+    fn correct(&self, task: &str, state: &State, d: &mut Draw<'_>) -> String {
+        let Ok(t) = self.tasks.get(task) else {
+            return format!("I do not know how to build `{task}`.");
+        };
+        self.plan_with_errors(state, &t.relabeled, d)
+    }
+
+    /// The planner's steps from `believed` to `goal` (none if it finds no plan), with
+    /// hallucinated, skipped, swapped and overrun steps drawn from the error profile,
+    /// written one numbered step per line.
+    fn plan_with_errors(&self, believed: &State, goal: &Goal, d: &mut Draw<'_>) -> String {
         let opts = SolveOptions {
             max_expansions: 60_000,
             ..SolveOptions::default()
         };
-        let plan = solve(&believed, &t.relabeled, &opts)
+        let plan = solve(believed, goal, &opts)
             .map(|p| p.steps)
             .unwrap_or_default();
         let pr = &self.profile;
@@ -772,11 +805,13 @@ fn random_step(rng: &mut ChaCha8Rng) -> StepAction {
 fn malformed(stage_name: &str, rng: &mut ChaCha8Rng) -> String {
     match stage_name {
         stage::TASK_ESTIMATION => "The operator seems to be building a tower of some kind.".into(),
-        stage::STATE_FORMAT | stage::PROPAGATION_STATE => {
+        stage::STATE_FORMAT | stage::PROPAGATION_STATE | stage::STATE_DIRECT => {
             let n = rng.random_range(1..=5);
             format!("{{\"block {n}\": {{\"location\": \"table\", \"orientation\": \"upright\"")
         }
-        stage::ACTION_PREDICTION => "1. Left: Grab block 2 | Right: Idle\n2. Then stack it.".into(),
+        stage::ACTION_PREDICTION | stage::ACTION_CORRECTION => {
+            "1. Left: Grab block 2 | Right: Idle\n2. Then stack it.".into()
+        }
         stage::PROPAGATION_FUSED => "Change: block 2 now rests on block 1.".into(),
         stage::PROPAGATION_BATCHED => "Step 1: block 2 now rests on block 1.\nStep 2:".into(),
         stage::PROPAGATION_CHOICE => "The block ends up on the structure.".into(),

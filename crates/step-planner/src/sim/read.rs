@@ -40,6 +40,13 @@ pub enum Asked<'a> {
         /// The current image.
         image: Option<&'a [u8]>,
     },
+    /// One-call state estimation **\[ext\]**: the whole state straight from the image.
+    Direct {
+        /// The current image.
+        image: Option<&'a [u8]>,
+        /// The form asked for.
+        text: StateText,
+    },
     /// State generation (c): the five block descriptions as one state.
     Format {
         /// Each block's description, block 1 first (as many as the prompt gives).
@@ -53,6 +60,20 @@ pub enum Asked<'a> {
         task: String,
         /// The actions so far (the hand-over's, then those kept by earlier rollouts).
         history: Vec<StepAction>,
+    },
+    /// `step-verified`'s corrective re-ask **\[ext\]**: the task, the actions so far,
+    /// the state they led to, and the step the rules rejected there, with the reason.
+    Correct {
+        /// The task the prompt names.
+        task: String,
+        /// The actions before the state shown.
+        history: Vec<StepAction>,
+        /// The state shown, with the arms the history implies.
+        state: State,
+        /// The rejected step.
+        rejected: StepAction,
+        /// Why the rules rejected it, as the prompt says.
+        violation: String,
     },
     /// State propagation, in any mode.
     Propagate {
@@ -123,7 +144,9 @@ impl Asked<'_> {
             Asked::Regions { .. } => stage::BLOCK_REGIONS,
             Asked::Block { .. } => stage::BLOCK_QUESTION,
             Asked::Format { .. } => stage::STATE_FORMAT,
+            Asked::Direct { .. } => stage::STATE_DIRECT,
             Asked::Actions { .. } => stage::ACTION_PREDICTION,
+            Asked::Correct { .. } => stage::ACTION_CORRECTION,
             Asked::Propagate { kind, .. } => kind.stage(),
             Asked::Unreadable { stage, .. } => stage,
             Asked::Unknown => "unknown",
@@ -218,6 +241,12 @@ pub fn read(req: &ChatRequest) -> Asked<'_> {
             Err(why) => unreadable(stage::TASK_ESTIMATION, why),
         };
     }
+    if text.contains("Look at the image of the workstation and give its state directly") {
+        return Asked::Direct {
+            image,
+            text: state_text,
+        };
+    }
     if text.contains("say where each of the five blocks is in the image") {
         return Asked::Regions { image };
     }
@@ -248,6 +277,9 @@ pub fn read(req: &ChatRequest) -> Asked<'_> {
             descriptions,
             text: state_text,
         };
+    }
+    if text.contains("A step of the plan for the structure breaks the rules") {
+        return read_correction(now, state_text);
     }
     if text.contains("list the future actions needed to complete the structure") {
         let task = between(now, "the operator is building ", ".\n").map(str::trim);
@@ -340,5 +372,42 @@ fn read_propagation(now: &str, kind: PropagationAsk, text: StateText) -> Asked<'
         },
         Ok(_) => fail("the next action".into()),
         Err(why) => fail(why),
+    }
+}
+
+/// The inputs of a corrective re-ask from its `Now: …` section.
+fn read_correction(now: &str, text: StateText) -> Asked<'static> {
+    let fail = |why: String| Asked::Unreadable {
+        stage: stage::ACTION_CORRECTION,
+        why,
+    };
+    let Some(task) = between(now, "the operator is building ", ".\n").map(str::trim) else {
+        return fail("the task".into());
+    };
+    let history = match steps(&lines_after(now, "Performed actions:", &["Current state:"])) {
+        Ok(h) => h,
+        Err(why) => return fail(why),
+    };
+    let state_lines = lines_after(now, "Current state:", &["Rejected step:"]);
+    let state = match parse_state_as(&state_lines.join("\n"), &history, text) {
+        Ok(s) => s,
+        Err(e) => return fail(format!("the current state: {e}")),
+    };
+    let line = |prefix: &str| {
+        now.lines()
+            .find_map(|l| l.strip_prefix(prefix))
+            .map(str::trim)
+    };
+    let rejected = match line("Rejected step: ").map(StepAction::from_str) {
+        Some(Ok(a)) => a,
+        Some(Err(e)) => return fail(format!("the rejected step: {e}")),
+        None => return fail("the rejected step".into()),
+    };
+    Asked::Correct {
+        task: task.to_string(),
+        history,
+        state,
+        rejected,
+        violation: line("Why: ").unwrap_or_default().to_string(),
     }
 }

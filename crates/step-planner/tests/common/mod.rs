@@ -357,3 +357,58 @@ impl ChatModel for NamesTask {
         self.inner.id()
     }
 }
+
+pub type Answer = Box<dyn Fn(&ChatRequest) -> String + Send + Sync>;
+
+/// Answers the listed stages itself and forwards every other request to `inner`.
+pub struct Override {
+    pub answers: Vec<(&'static str, Answer)>,
+    pub inner: Arc<dyn ChatModel>,
+}
+
+impl Override {
+    pub fn new(inner: impl ChatModel + 'static) -> Self {
+        Self {
+            answers: Vec::new(),
+            inner: Arc::new(inner),
+        }
+    }
+
+    pub fn with_inner(inner: Arc<dyn ChatModel>) -> Self {
+        Self {
+            answers: Vec::new(),
+            inner,
+        }
+    }
+
+    pub fn on(mut self, stage: &'static str, text: &str) -> Self {
+        let text = text.to_string();
+        self.answers.push((stage, Box::new(move |_| text.clone())));
+        self
+    }
+
+    pub fn when(
+        mut self,
+        stage: &'static str,
+        f: impl Fn(&ChatRequest) -> String + Send + Sync + 'static,
+    ) -> Self {
+        self.answers.push((stage, Box::new(f)));
+        self
+    }
+}
+
+#[async_trait]
+impl ChatModel for Override {
+    async fn chat(&self, req: &ChatRequest) -> Result<ChatResponse, LlmError> {
+        match self.answers.iter().find(|(s, _)| *s == req.stage) {
+            Some((_, f)) => Ok(ChatResponse::text(f(req))),
+            None => self.inner.chat(req).await,
+        }
+    }
+    fn capabilities(&self) -> Capabilities {
+        self.inner.capabilities()
+    }
+    fn id(&self) -> ModelId {
+        self.inner.id()
+    }
+}
