@@ -88,7 +88,8 @@ async fn step_verified_and_hybrid_run_score_and_report_beside_step() {
     assert_eq!(units[&("step-verified".to_string(), 3)], per);
     assert!(!units.contains_key(&("hybrid".to_string(), 1)));
 
-    // The corrective re-asks are calls of their own stage, one per recorded re-ask.
+    // The corrective re-asks are calls of their own stage: one per recorded re-ask,
+    // and one more where its answer was malformed and asked again (reask = 1).
     let conn = rusqlite::Connection::open(out.join("results.sqlite")).unwrap();
     let calls: i64 = conn
         .query_row(
@@ -98,7 +99,10 @@ async fn step_verified_and_hybrid_run_score_and_report_beside_step() {
         )
         .unwrap();
     assert!(reasks_in_plans > 0, "no step was ever rejected");
-    assert_eq!(calls, reasks_in_plans);
+    assert!(
+        (reasks_in_plans..=2 * reasks_in_plans).contains(&calls),
+        "{calls} calls for {reasks_in_plans} re-asks"
+    );
 
     let report = build_report(&out).unwrap();
     let main = table(&report, "main/sim");
@@ -130,7 +134,7 @@ async fn step_verified_and_hybrid_run_score_and_report_beside_step() {
         .iter()
         .map(|r| r[col(v, "Corrective re-asks")].as_i64().unwrap())
         .sum();
-    assert_eq!(reasks, calls);
+    assert_eq!(reasks, reasks_in_plans);
     // Hybrid makes no call after perception: fewer calls than STEP per unit.
     let calls_of = |m: &str| {
         runtime
