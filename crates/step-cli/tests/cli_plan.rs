@@ -292,3 +292,77 @@ fn plan_on_own_files_refuses_sim_and_names_bad_input() {
     ]);
     assert_eq!(out.status.code(), Some(2));
 }
+
+/// `--method hybrid` and `--method step-verified` **[ext]**, and one-call state
+/// estimation, through the binary; an unknown method is bad input naming the methods.
+#[test]
+fn plan_with_the_extension_methods() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("ds");
+    dataset(&ds);
+    let d = ds.to_str().unwrap();
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "plan",
+            "--dataset",
+            d,
+            "--instance",
+            "0005",
+            "--completion",
+            "50",
+            "--model",
+            "sim",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        let out = step(&args);
+        assert!(
+            out.status.code() == Some(0) || out.status.code() == Some(1),
+            "{}",
+            text(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let hybrid = run(&["--method", "hybrid"]);
+    assert_eq!(hybrid["result"]["method"], "hybrid");
+    assert_eq!(
+        hybrid["calls"]["calls"].as_u64().unwrap(),
+        8,
+        "perception only"
+    );
+    assert!(hybrid["result"]["options"]["planner"].is_string());
+    let one = run(&["--method", "hybrid", "--state-estimation", "one-call"]);
+    assert_eq!(one["calls"]["calls"].as_u64().unwrap(), 2);
+    assert_eq!(one["result"]["options"]["state_estimation"], "one-call");
+    let verified = run(&["--method", "step-verified"]);
+    assert_eq!(verified["result"]["method"], "step-verified");
+    assert!(verified["result"]["options"]["verification"].is_string());
+    let human = step(&[
+        "plan",
+        "--dataset",
+        d,
+        "--instance",
+        "0005",
+        "--model",
+        "sim",
+        "--method",
+        "hybrid",
+    ]);
+    assert!(
+        text(&human.stdout).contains("method: hybrid"),
+        "{}",
+        text(&human.stdout)
+    );
+    let bad = step(&[
+        "plan",
+        "--dataset",
+        d,
+        "--instance",
+        "0005",
+        "--method",
+        "planner",
+    ]);
+    assert_eq!(bad.status.code(), Some(2), "{}", text(&bad.stderr));
+    let e = text(&bad.stderr);
+    assert!(e.contains("step-verified") && e.contains("hybrid"), "{e}");
+}
