@@ -454,11 +454,9 @@ impl Pipeline {
                 }
             }
             // Batched: nothing left to propagate one by one.
+            let batched = self.config.propagation == Propagation::Batched;
             let mut j = 0;
-            while self.config.propagation != Propagation::Batched {
-                let Some(action) = predicted.get(j).copied() else {
-                    break;
-                };
+            while let Some(action) = predicted.get(j).copied().filter(|_| !batched) {
                 if self.config.early_stop && trace.d_t.last() == Some(&0) {
                     trace.stopped_early = j < predicted.len();
                     break;
