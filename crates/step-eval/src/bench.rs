@@ -871,6 +871,44 @@ mod tests {
     }
 
     #[test]
+    fn the_hybrid_modes_get_issue_14_s_target() {
+        let s = |wall_ms: u64| Sample {
+            wall: Duration::from_millis(wall_ms),
+            calls: 8,
+            chain_calls: 3,
+            critical_path_ms: wall_ms,
+            tokens_in: 100,
+            tokens_out: 10,
+        };
+        let q = Quality::default();
+        let stats = vec![
+            aggregate(mode("baseline"), &[s(2000)], q),
+            aggregate(mode("step-verified"), &[s(20000)], q),
+            aggregate(mode("hybrid"), &[s(4000)], q),
+            aggregate(mode("hybrid-one-call"), &[s(1800)], q),
+        ];
+        let t = render_table(&stats);
+        assert!(
+            t.contains("median / baseline: step-verified 10.00, hybrid 2.00, hybrid-one-call 0.90"),
+            "{t}"
+        );
+        assert!(
+            t.contains("hybrid / baseline 2.00 (target ≤ 1.5: NOT met)"),
+            "{t}"
+        );
+        assert!(
+            t.contains("hybrid-one-call / baseline 0.90 (target ≤ 1.5: met)"),
+            "{t}"
+        );
+        assert_eq!(
+            mode("hybrid-one-call").state_estimation,
+            StateEstimation::OneCall
+        );
+        assert_eq!(mode("hybrid").state_estimation, StateEstimation::Chain);
+        assert!(!mode("hybrid").paper_faithful() && !mode("step-verified").paper_faithful());
+    }
+
+    #[test]
     fn modes_are_named_once_and_chosen_by_name() {
         for (i, m) in MODES.iter().enumerate() {
             assert!(MODES[..i].iter().all(|o| o.label != m.label && o != m));
