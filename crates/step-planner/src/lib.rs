@@ -24,7 +24,10 @@
 //!   optimal symbolic planner; the upper bound.
 //!
 //! [`Planner`] wraps them for callers: `Planner::sim(..)` / `Planner::llm(..)` /
-//! `Planner::oracle(..)`, then `planner.run(Method::Step | Method::Baseline, &hand_over)`.
+//! `Planner::oracle(..)`, then `planner.run(method, &hand_over)` for a [`Method`]: `Step`,
+//! `Baseline`, or the extensions **\[ext\]** `StepVerified` (each propagated step
+//! checked by the rules, one corrective re-ask) and `Hybrid` (STEP's task and state
+//! estimation, then the symbolic planner from the estimated state).
 //! The modules: [`config`](PipelineConfig) (the options), `pipeline` (the rollout loop,
 //! its stages and its prefetching schedules), [`prompts`], [`parse`], [`describe`],
 //! [`rollout`], [`stream`], [`sim`], and the oracle.
