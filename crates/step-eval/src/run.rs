@@ -11,8 +11,9 @@
 //! run was interrupted or not.
 //!
 //! Units: for each model, instance, completion and method — `baseline` once (it is a
-//! single rollout by definition), `step` once per rollouts value; the `oracle` model
-//! ignores method and rollouts and gives one `oracle` unit.
+//! single rollout by definition), `step` and `step-verified` once per rollouts value,
+//! `hybrid` once (rollouts 0: it has none); the `oracle` model ignores method and
+//! rollouts and gives one `oracle` unit.
 //!
 //! # Failures, retries and money
 //!
@@ -289,11 +290,11 @@ pub struct Unit {
     pub model: String,
     /// The instance id.
     pub instance: String,
-    /// `baseline`, `step` or `oracle`.
+    /// `baseline`, `step`, `step-verified`, `hybrid` or `oracle`.
     pub method: String,
     /// Task completion %.
     pub completion: u32,
-    /// `max_rollouts` (1 for the baseline, 0 for the oracle).
+    /// `max_rollouts` (1 for the baseline, 0 for hybrid and the oracle).
     pub rollouts: u32,
 }
 
