@@ -11,8 +11,9 @@
 //! run was interrupted or not.
 //!
 //! Units: for each model, instance, completion and method — `baseline` once (it is a
-//! single rollout by definition), `step` once per rollouts value; the `oracle` model
-//! ignores method and rollouts and gives one `oracle` unit.
+//! single rollout by definition), `step` and `step-verified` once per rollouts value,
+//! `hybrid` once (rollouts 0: it has none); the `oracle` model ignores method and
+//! rollouts and gives one `oracle` unit.
 //!
 //! # Failures, retries and money
 //!
@@ -60,7 +61,8 @@ use step_llm::{
 };
 use step_planner::{
     ExamplePool, FailureKind, Method, ORACLE_LABEL, PipelineConfig, PlanResult, Planner,
-    PlannerError, Propagation, SIM_LABEL, SceneIndex, Schedule, SimProfile, StateText,
+    PlannerError, Propagation, SIM_LABEL, SceneIndex, Schedule, SimProfile, StateEstimation,
+    StateText,
 };
 use step_sim::dataset::{Dataset, Instance};
 use step_world::TaskSet;
@@ -120,6 +122,9 @@ pub struct EvalConfig {
     pub propagation: Propagation,
     /// How states are written in STEP's prompts and answers (`--state-text`).
     pub state_text: StateText,
+    /// How STEP, step-verified and hybrid estimate the current state
+    /// (`--state-estimation`; output-changing unless the paper's chain).
+    pub state_estimation: StateEstimation,
     /// Also run again the units with a model failure (a stage whose answer stayed
     /// invalid) or a failed planner run, asking afresh for the failed stages
     /// (`--retry-failed`). Pending units are always retried.
@@ -151,6 +156,7 @@ impl EvalConfig {
             schedule: Schedule::default(),
             propagation: Propagation::default(),
             state_text: StateText::default(),
+            state_estimation: StateEstimation::default(),
             retry_failed: false,
             max_cost: None,
         }
@@ -284,11 +290,11 @@ pub struct Unit {
     pub model: String,
     /// The instance id.
     pub instance: String,
-    /// `baseline`, `step` or `oracle`.
+    /// `baseline`, `step`, `step-verified`, `hybrid` or `oracle`.
     pub method: String,
     /// Task completion %.
     pub completion: u32,
-    /// `max_rollouts` (1 for the baseline, 0 for the oracle).
+    /// `max_rollouts` (1 for the baseline, 0 for hybrid and the oracle).
     pub rollouts: u32,
 }
 
@@ -357,6 +363,9 @@ pub fn plan_units(config: &EvalConfig, instances: &[&Instance]) -> Vec<Unit> {
                     let m = m.trim().to_ascii_lowercase();
                     if m == "baseline" {
                         push(model, &inst.id, c, "baseline", 1);
+                    } else if m == Method::Hybrid.as_str() {
+                        // No rollouts: one unit, like the oracle's.
+                        push(model, &inst.id, c, &m, 0);
                     } else {
                         for &r in &config.rollouts {
                             push(model, &inst.id, c, &m, r);
@@ -406,6 +415,12 @@ pub(crate) fn fingerprint(
     }
     if config.state_text != StateText::Json {
         f.insert("state_text".into(), json!(config.state_text.to_string()));
+    }
+    if config.state_estimation != StateEstimation::Chain {
+        f.insert(
+            "state_estimation".into(),
+            json!(config.state_estimation.to_string()),
+        );
     }
     Ok(f)
 }
@@ -529,6 +544,7 @@ struct Ctx {
     schedule: Schedule,
     propagation: Propagation,
     state_text: StateText,
+    state_estimation: StateEstimation,
     /// The real models with the cache in refresh mode (`--retry-failed`).
     fresh: BTreeMap<String, Arc<dyn ChatModel>>,
     /// Per unit to retry with `--retry-failed`: the request hashes of its failed
@@ -650,6 +666,7 @@ pub(crate) fn unit_pipeline_config(
     schedule: Schedule,
     propagation: Propagation,
     state_text: StateText,
+    state_estimation: StateEstimation,
 ) -> PipelineConfig {
     PipelineConfig {
         max_rollouts: unit.rollouts.max(1),
@@ -658,6 +675,7 @@ pub(crate) fn unit_pipeline_config(
         schedule,
         propagation,
         state_text,
+        state_estimation,
         ..PipelineConfig::default()
     }
 }
@@ -696,6 +714,7 @@ async fn run_unit(ctx: Arc<Ctx>, unit: Unit, recorder: Recorder) -> Outcome {
         ctx.schedule,
         ctx.propagation,
         ctx.state_text,
+        ctx.state_estimation,
     );
     let planner = match out.unit.model.as_str() {
         ORACLE_MODEL => Ok(Planner::oracle(Arc::clone(&ctx.tasks))),
@@ -744,10 +763,14 @@ async fn run_unit(ctx: Arc<Ctx>, unit: Unit, recorder: Recorder) -> Outcome {
             return out;
         }
     };
-    let method = if out.unit.method == "baseline" {
-        Method::Baseline
-    } else {
-        Method::Step
+    let method = match out.unit.method.parse::<Method>() {
+        Ok(m) => m,
+        // `oracle` units: the oracle planner ignores the method.
+        Err(_) if out.unit.method == "oracle" => Method::Step,
+        Err(e) => {
+            out.plan = Err(e);
+            return out;
+        }
     };
     let started = Instant::now();
     let result = planner.run(method, &h).await;
@@ -1139,6 +1162,7 @@ pub async fn run_eval_until(
         schedule: config.schedule,
         propagation: config.propagation,
         state_text: config.state_text,
+        state_estimation: config.state_estimation,
         fresh,
         refresh,
     });

@@ -24,7 +24,10 @@
 //!   optimal symbolic planner; the upper bound.
 //!
 //! [`Planner`] wraps them for callers: `Planner::sim(..)` / `Planner::llm(..)` /
-//! `Planner::oracle(..)`, then `planner.run(Method::Step | Method::Baseline, &hand_over)`.
+//! `Planner::oracle(..)`, then `planner.run(method, &hand_over)` for a [`Method`]: `Step`,
+//! `Baseline`, or the extensions **\[ext\]** `StepVerified` (each propagated step
+//! checked by the rules, one corrective re-ask) and `Hybrid` (STEP's task and state
+//! estimation, then the symbolic planner from the estimated state).
 //! The modules: [`config`](PipelineConfig) (the options), `pipeline` (the rollout loop,
 //! its stages and its prefetching schedules), [`prompts`], [`parse`], [`describe`],
 //! [`rollout`], [`stream`], [`sim`], and the oracle.
@@ -47,12 +50,14 @@ pub mod rollout;
 pub mod sim;
 pub mod stream;
 
-pub use config::{DEFAULT_MAX_TOKENS, PipelineConfig, Propagation, Schedule, StateText, stage};
+pub use config::{
+    DEFAULT_MAX_TOKENS, PipelineConfig, Propagation, Schedule, StateEstimation, StateText, stage,
+};
 pub use error::{ParseError, PlannerError};
 pub use input::{Example, ExamplePool, HandOver};
 pub use oracle::{ORACLE_LABEL, run_oracle};
 pub use pipeline::Pipeline;
 pub use planner::{Method, Planner, SIM_LABEL};
 pub use prompts::Prompts;
-pub use result::{FailureKind, PlanResult, RolloutTrace, StageFailure};
+pub use result::{FailureKind, PlanResult, RolloutTrace, StageFailure, Verification};
 pub use sim::{SIM_ENDPOINT, SceneIndex, SimModel, SimProfile};
