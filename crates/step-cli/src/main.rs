@@ -18,6 +18,7 @@ mod model_cmd;
 mod output;
 mod plan_cmd;
 mod render_cmd;
+mod serve_cmd;
 mod sim_cmd;
 
 /// STEP: state-aware task estimation and planning for human-robot hand-overs.
@@ -54,6 +55,8 @@ enum Command {
     Plan(Box<plan_cmd::PlanArgs>),
     /// Render a state as the workstation camera sees it (PNG).
     Render(render_cmd::RenderArgs),
+    /// STEP as a service: an HTTP API for a robot cell and the operator page.
+    Serve(Box<serve_cmd::ServeCmdArgs>),
     /// Model endpoints.
     #[command(subcommand)]
     Model(ModelCmd),
@@ -73,6 +76,8 @@ enum SimCmd {
 enum BenchCmd {
     /// Time per hand-over of the baseline and STEP in each schedule, under a latency model.
     Latency(bench_cmd::BenchLatencyArgs),
+    /// A bounded load test of `step serve` on 127.0.0.1: N clients × M hand-overs.
+    Serve(Box<serve_cmd::BenchServeArgs>),
 }
 
 #[derive(Subcommand)]
@@ -98,6 +103,7 @@ fn main() -> ExitCode {
     logging::init(cli.verbose);
     let result = match &cli.command {
         Command::Bench(BenchCmd::Latency(args)) => bench_cmd::run_latency_cmd(args),
+        Command::Bench(BenchCmd::Serve(args)) => serve_cmd::run_bench(args),
         Command::Domain(cmd) => domain_cmd::run(cmd),
         Command::Dataset(cmd) => dataset_cmd::run(cmd),
         Command::Demo(args) => eval_cmd::run_demo(args),
@@ -105,6 +111,7 @@ fn main() -> ExitCode {
         Command::Report(args) => eval_cmd::run_report(args),
         Command::Plan(args) => plan_cmd::run(args),
         Command::Render(args) => render_cmd::run(args),
+        Command::Serve(args) => serve_cmd::run_serve(args),
         Command::Sim(SimCmd::Serve(args)) => sim_cmd::run_serve(args),
         Command::Model(ModelCmd::Ping { model, config, n }) => model_cmd::run_ping(
             model.as_deref(),

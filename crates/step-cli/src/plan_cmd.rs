@@ -11,8 +11,8 @@ use step_llm::{
     StepConfig, process_env,
 };
 use step_planner::{
-    ExamplePool, HandOver, Method, PipelineConfig, PlanResult, Planner, Propagation, SceneIndex,
-    Schedule, SimProfile, StateText,
+    ExamplePool, HandOver, Method, PlanResult, Planner, Propagation, SceneIndex, Schedule,
+    SimProfile, StateText,
 };
 use step_sim::dataset::Dataset;
 use step_world::{State, StepAction, TaskSet};
@@ -121,13 +121,14 @@ pub fn run(args: &PlanArgs) -> Result<i32> {
     let method: Method = args.method.parse().map_err(anyhow::Error::msg)?;
     let (mut hand_over, truth, pool) = load_hand_over(args)?;
     let recorder = Recorder::new();
-    let config = PipelineConfig {
-        max_rollouts: args.rollouts,
+    let config = step_eval::plan::PlanOptions {
+        rollouts: args.rollouts,
         schedule: args.schedule,
         propagation: args.propagation,
         state_text: args.state_text,
-        ..PipelineConfig::default()
-    };
+        seed: args.seed,
+    }
+    .pipeline_config();
     let step_config = StepConfig::discover(args.config.as_deref())?;
     let choice = choose_model(args.model.as_deref());
     let planner = match choice {
@@ -194,20 +195,12 @@ pub fn run(args: &PlanArgs) -> Result<i32> {
         write_storyboard(path, truth.as_ref().map(|t| &t.state), &result)?;
     }
     if args.json {
-        let v = serde_json::json!({ "result": result, "calls": summary_json(&summary), "wall_ms": wall.as_millis() as u64 });
+        let v = step_eval::plan::plan_json(&result, &summary, wall);
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         print_human(&tasks, &result, &summary, wall);
     }
     Ok(if result.failures.is_empty() { 0 } else { 1 })
-}
-
-fn summary_json(s: &step_llm::CallSummary) -> serde_json::Value {
-    serde_json::json!({
-        "calls": s.calls, "cache_hits": s.cache_hits, "errors": s.errors,
-        "tokens_in": s.tokens_in, "tokens_out": s.tokens_out, "cost_usd": s.cost_usd,
-        "critical_path_ms": s.critical_path_ms, "total_latency_ms": s.total_latency_ms,
-    })
 }
 
 /// What `step plan` knows of a dataset hand-over beyond what the planner is given: the

@@ -1,5 +1,5 @@
 //! The layers' dependencies point one way (STYLE.md): world → sim → llm → planner → eval →
-//! cli. A crate may depend only on the workspace crates listed for it here. `step-pddl`
+//! serve → cli. A crate may depend only on the workspace crates listed for it here. `step-pddl`
 //! sits at the world layer beside `step-world` and depends on no workspace crate (its
 //! cross-check uses `step-world` and `step-sim` as dev-dependencies only).
 
@@ -19,6 +19,16 @@ const ALLOWED: &[(&str, &[&str])] = &[
         &["step-world", "step-sim", "step-llm", "step-planner"],
     ),
     (
+        "step-serve",
+        &[
+            "step-world",
+            "step-sim",
+            "step-llm",
+            "step-planner",
+            "step-eval",
+        ],
+    ),
+    (
         "step-cli",
         &[
             "step-world",
@@ -26,6 +36,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
             "step-llm",
             "step-planner",
             "step-eval",
+            "step-serve",
         ],
     ),
 ];

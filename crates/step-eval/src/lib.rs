@@ -23,6 +23,8 @@
 //!   with the simulated model standing in for the answers.
 //! * [`lock`] — one `step eval` per run directory (an advisory lock the OS releases when
 //!   the holder dies).
+//! * [`plan`] — the result JSON of one planned hand-over (`step plan --json`, `step serve`)
+//!   and the options that shape it.
 //! * [`report`] — `step report`: `report.md`, `report.json`, `report.html` and the
 //!   [`plot`]s; every table names its model, and `sim` figures say "simulated model".
 //! * [`storyboard`] — the ground-truth hand-over state beside the predicted states, as one
@@ -38,6 +40,7 @@ pub mod estimate;
 pub mod handover;
 pub mod lock;
 pub mod metrics;
+pub mod plan;
 pub mod plot;
 pub mod report;
 pub mod run;

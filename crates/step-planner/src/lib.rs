@@ -35,6 +35,7 @@
 mod config;
 pub mod describe;
 mod error;
+pub mod events;
 mod input;
 pub mod names;
 mod oracle;
@@ -49,6 +50,7 @@ pub mod stream;
 
 pub use config::{DEFAULT_MAX_TOKENS, PipelineConfig, Propagation, Schedule, StateText, stage};
 pub use error::{ParseError, PlannerError};
+pub use events::{PlanEvent, PlanEvents};
 pub use input::{Example, ExamplePool, HandOver};
 pub use oracle::{ORACLE_LABEL, run_oracle};
 pub use pipeline::Pipeline;

@@ -9,6 +9,7 @@ use step_world::solver::SolveOptions;
 
 use crate::config::PipelineConfig;
 use crate::error::PlannerError;
+use crate::events::{PlanEvent, PlanEvents};
 use crate::input::{ExamplePool, HandOver};
 use crate::oracle::run_oracle;
 use crate::pipeline::Pipeline;
@@ -105,5 +106,51 @@ impl Planner {
             (Planner::Llm(p), Method::Baseline) => p.run_baseline(h).await,
             (Planner::Oracle { tasks, solve }, _) => run_oracle(tasks, h, solve),
         }
+    }
+
+    /// Plans one hand-over like [`Self::run`], reporting its progress to `events` as
+    /// the plan forms ([`crate::events`]). The plan is the one [`Self::run`] returns.
+    /// The oracle makes no model call and has no stages to wait for: it reports its
+    /// whole plan when it is done.
+    pub async fn run_with_events(
+        &self,
+        method: Method,
+        h: &HandOver,
+        events: &PlanEvents,
+    ) -> Result<PlanResult, PlannerError> {
+        match self {
+            Planner::Llm(p) => {
+                Planner::Llm(p.clone().with_events(events.clone()))
+                    .run(method, h)
+                    .await
+            }
+            Planner::Oracle { .. } => {
+                let r = self.run(method, h).await?;
+                report_whole(&r, events);
+                Ok(r)
+            }
+        }
+    }
+}
+
+/// The events of a plan made at once.
+fn report_whole(r: &PlanResult, events: &PlanEvents) {
+    events.emit(PlanEvent::TaskEstimated {
+        task: r.task.clone(),
+        failures: Vec::new(),
+    });
+    events.emit(PlanEvent::StateEstimated {
+        state: r.state,
+        failures: Vec::new(),
+    });
+    for (index, step) in r.steps.iter().enumerate() {
+        events.emit(PlanEvent::Step {
+            index,
+            step: *step,
+            params: r.params.get(index).copied().flatten(),
+            flagged: r.flags.contains(&index),
+            state: r.states.get(index + 1).copied(),
+            d_t: r.d_t.get(index + 1).copied(),
+        });
     }
 }

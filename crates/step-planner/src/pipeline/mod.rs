@@ -45,6 +45,7 @@ use step_world::{State, StepAction, Task, TaskSet};
 
 use crate::config::{PipelineConfig, Propagation, Schedule, StateText};
 use crate::error::PlannerError;
+use crate::events::{PlanEvent, PlanEvents};
 use crate::input::{ExamplePool, HandOver};
 use crate::prompts::Prompts;
 use crate::result::{FailureKind, PlanResult, RolloutTrace, StageFailure};
@@ -60,6 +61,7 @@ pub struct Pipeline {
     pool: Arc<ExamplePool>,
     config: PipelineConfig,
     label: String,
+    events: Option<PlanEvents>,
 }
 
 impl Pipeline {
@@ -79,7 +81,51 @@ impl Pipeline {
             pool,
             config,
             label,
+            events: None,
         }
+    }
+
+    /// The same pipeline, reporting its progress to `events` (it changes no query and
+    /// no result; see [`crate::events`]).
+    pub fn with_events(mut self, events: PlanEvents) -> Self {
+        self.events = Some(events);
+        self
+    }
+
+    fn emit(&self, event: impl FnOnce() -> PlanEvent) {
+        if let Some(sink) = &self.events {
+            sink.emit(event());
+        }
+    }
+
+    /// Task estimation, reported when it is done.
+    async fn estimate_task_reported(
+        &self,
+        h: &HandOver,
+    ) -> Result<(Option<&Task>, Vec<StageFailure>), PlannerError> {
+        let out = self.estimate_task(h).await;
+        if let Ok((task, failures)) = &out {
+            self.emit(|| PlanEvent::TaskEstimated {
+                task: task.map(|t| t.name.clone()),
+                failures: failures.clone(),
+            });
+        }
+        out
+    }
+
+    /// State estimation, reported when it is done.
+    async fn estimate_state_reported(
+        &self,
+        h: &HandOver,
+    ) -> Result<(Option<State>, Vec<StageFailure>), PlannerError> {
+        let out = self.estimate_state(h).await;
+        if let Ok((state, failures)) = &out {
+            self.emit(|| PlanEvent::StateEstimated {
+                state: *state,
+                failures: failures.clone(),
+            });
+        }
+        out
     }
 
     /// Who made the figures, as results and reports name it (default: the model id).
@@ -179,19 +225,22 @@ impl Pipeline {
         let mut out = self.empty_result("step");
         let (task, state, first) = match self.config.schedule {
             Schedule::Sequential => {
-                let task = self.estimate_task(h).await;
-                let state = self.estimate_state(h).await;
+                let task = self.estimate_task_reported(h).await;
+                let state = self.estimate_state_reported(h).await;
                 (task, state, None)
             }
             schedule if !schedule.early_prediction() => {
-                let (task, state) = tokio::join!(self.estimate_task(h), self.estimate_state(h));
+                let (task, state) = tokio::join!(
+                    self.estimate_task_reported(h),
+                    self.estimate_state_reported(h)
+                );
                 (task, state, None)
             }
             _ => {
                 // The first action prediction depends on the task and the hand-over
                 // only, so it runs while the state is still being estimated.
                 let task_then_actions = async {
-                    let task = self.estimate_task(h).await;
+                    let task = self.estimate_task_reported(h).await;
                     let first = match &task {
                         Ok((Some(t), _)) if self.config.max_rollouts > 0 => {
                             Some(self.predict_actions(t, &h.actions, None).await)
@@ -201,7 +250,7 @@ impl Pipeline {
                     (task, first)
                 };
                 let ((task, first), state) =
-                    tokio::join!(task_then_actions, self.estimate_state(h));
+                    tokio::join!(task_then_actions, self.estimate_state_reported(h));
                 (task, state, first)
             }
         };
@@ -226,12 +275,22 @@ impl Pipeline {
     pub async fn run_baseline(&self, h: &HandOver) -> Result<PlanResult, PlannerError> {
         check_png(&h.image_png)?;
         let mut out = self.empty_result("baseline");
-        let (task, mut f) = self.estimate_task(h).await?;
+        let (task, mut f) = self.estimate_task_reported(h).await?;
         out.failures.append(&mut f);
         let Some(task) = task else { return Ok(out) };
         out.task = Some(task.name.clone());
         match self.predict_actions(task, &h.actions, None).await? {
             Ok(steps) => {
+                for (index, step) in steps.iter().enumerate() {
+                    self.emit(|| PlanEvent::Step {
+                        index,
+                        step: *step,
+                        params: None,
+                        flagged: false,
+                        state: None,
+                        d_t: None,
+                    });
+                }
                 out.params = vec![None; steps.len()];
                 out.steps = steps;
             }
@@ -381,6 +440,14 @@ impl Pipeline {
                 if params.is_none() {
                     out.flags.push(out.steps.len());
                 }
+                self.emit(|| PlanEvent::Step {
+                    index: out.steps.len(),
+                    step: *step,
+                    params,
+                    flagged: params.is_none(),
+                    state: Some(*after),
+                    d_t: Some(task.distance(after)),
+                });
                 out.steps.push(*step);
                 out.params.push(params);
                 out.states.push(*after);
@@ -388,6 +455,10 @@ impl Pipeline {
             }
             history.extend(predicted.iter().take(kept).copied());
             current = trace.states.get(kept).copied().unwrap_or(current);
+            self.emit(|| PlanEvent::Rollout {
+                index: out.rollouts.len(),
+                trace: trace.clone(),
+            });
             out.rollouts.push(trace);
             // A rollout that keeps nothing would repeat with identical inputs.
             if kept == 0 || failed {

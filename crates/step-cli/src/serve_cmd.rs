@@ -1,0 +1,291 @@
+//! `step serve`: STEP as a long-running service for a robot cell (thin glue over
+//! `step_serve`), and `step bench serve`, its load test.
+
+use std::io::Write;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use step_llm::{StepConfig, process_env};
+use step_serve::{AppState, Limits, ServeConfig, Token};
+use step_sim::dataset::Dataset;
+use step_world::TaskSet;
+
+/// What `step serve` and `step bench serve` share: what is served, and how.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ServeArgs {
+    /// The model of a request that names none: `sim` (the truth-blind simulated model,
+    /// no key needed), `oracle` or a profile of the config.
+    #[arg(long, default_value = "sim")]
+    pub model: String,
+    /// A dataset: the images `sim` can see, the example pool, and the instances the page
+    /// offers.
+    #[arg(long)]
+    pub scenes: Option<PathBuf>,
+    /// Config file (default: $STEP_CONFIG, ./step.toml, the built-in profiles).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Put `sim` behind the latency model at this scale (1.0: GPT-4o-like timing), to
+    /// watch the stream as it would arrive from a real model.
+    #[arg(long)]
+    pub sim_latency: Option<f64>,
+    /// Largest request body, bytes.
+    #[arg(long, default_value_t = Limits::default().max_body_bytes)]
+    pub max_body: usize,
+    /// Largest image, bytes.
+    #[arg(long, default_value_t = Limits::default().max_image_bytes)]
+    pub max_image: usize,
+    /// Most steps in a hand-over.
+    #[arg(long, default_value_t = Limits::default().max_steps)]
+    pub max_steps: usize,
+    /// Plans running at once; more are answered 503 with Retry-After.
+    #[arg(long, default_value_t = Limits::default().max_concurrent_plans)]
+    pub max_concurrent: usize,
+    /// Seconds a plan may take before it is abandoned (504).
+    #[arg(long, default_value_t = Limits::default().plan_timeout.as_secs_f64())]
+    pub timeout: f64,
+}
+
+/// `step serve`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ServeCmdArgs {
+    #[command(flatten)]
+    pub serve: ServeArgs,
+    /// Address to listen on. Anything but a loopback address needs --token.
+    #[arg(long, default_value = "127.0.0.1:8780")]
+    pub addr: String,
+    /// Require `Authorization: Bearer TOKEN` on every route but /healthz (default: the
+    /// STEP_SERVE_TOKEN variable).
+    #[arg(long)]
+    pub token: Option<String>,
+    /// Allow cross-origin requests from this one origin (default: no CORS headers).
+    #[arg(long)]
+    pub cors: Option<String>,
+    /// Seconds the plans in flight may take to finish after SIGTERM or Ctrl-C.
+    #[arg(long, default_value_t = 30.0)]
+    pub grace: f64,
+}
+
+/// `step bench serve`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct BenchServeArgs {
+    #[command(flatten)]
+    pub serve: ServeArgs,
+    /// Concurrent clients.
+    #[arg(long, default_value_t = 8)]
+    pub clients: usize,
+    /// Hand-overs each client sends, one after another.
+    #[arg(long, default_value_t = 50)]
+    pub requests: usize,
+    /// The method planned.
+    #[arg(long, default_value = "step")]
+    pub method: String,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn seconds(flag: &str, s: f64) -> Result<Duration> {
+    if !(s.is_finite() && s > 0.0) {
+        bail!("{flag}: {s} is not a positive number of seconds");
+    }
+    Ok(Duration::from_secs_f64(s))
+}
+
+fn config(a: &ServeArgs) -> Result<ServeConfig> {
+    let tasks = Arc::new(TaskSet::builtin()?);
+    let step_config = StepConfig::discover(a.config.as_deref())?;
+    let known =
+        a.model == "sim" || a.model == "oracle" || step_config.profiles.contains_key(&a.model);
+    if !known {
+        let names: Vec<&str> = step_config.profiles.keys().map(String::as_str).collect();
+        bail!(
+            "--model: unknown model `{}` (expected sim, oracle or a profile: {})",
+            a.model,
+            names.join(", ")
+        );
+    }
+    if let Some(s) = a.sim_latency
+        && !(s.is_finite() && s >= 0.0)
+    {
+        bail!("--sim-latency: {s} is not a scale of 0 or more");
+    }
+    for (flag, v) in [
+        ("--max-body", a.max_body),
+        ("--max-image", a.max_image),
+        ("--max-steps", a.max_steps),
+        ("--max-concurrent", a.max_concurrent),
+    ] {
+        if v == 0 {
+            bail!("{flag}: must be at least 1");
+        }
+    }
+    let mut c = ServeConfig::new(tasks, step_config);
+    c.env = Arc::new(process_env);
+    c.default_model = a.model.clone();
+    c.sim_latency = a.sim_latency;
+    c.limits = Limits {
+        max_body_bytes: a.max_body,
+        max_image_bytes: a.max_image,
+        max_steps: a.max_steps,
+        max_concurrent_plans: a.max_concurrent,
+        plan_timeout: seconds("--timeout", a.timeout)?,
+        retry_after_secs: 1,
+    };
+    if let Some(dir) = &a.scenes {
+        let ds = Dataset::load(dir).with_context(|| format!("{}", dir.display()))?;
+        c = c.with_dataset(ds)?;
+    } else if a.model == "sim" {
+        eprintln!(
+            "note: no --scenes: the simulated model sees no image and the page offers no instances"
+        );
+    }
+    Ok(c)
+}
+
+/// Serves until SIGTERM or Ctrl-C, then lets the plans in flight finish within
+/// `--grace`; returns the exit code (0, or 1 if plans were cut off by the grace period).
+pub fn run_serve(a: &ServeCmdArgs) -> Result<i32> {
+    let mut c = config(&a.serve)?;
+    let addr: SocketAddr = a
+        .addr
+        .parse()
+        .with_context(|| format!("--addr: `{}` is not an address like 127.0.0.1:8780", a.addr))?;
+    let token = a
+        .token
+        .clone()
+        .or_else(|| process_env("STEP_SERVE_TOKEN"))
+        .and_then(Token::new);
+    if !addr.ip().is_loopback() && token.is_none() {
+        bail!(
+            "--addr {addr} is reachable from other machines: give --token (or STEP_SERVE_TOKEN) so every request must carry it"
+        );
+    }
+    c.token = token;
+    c.cors_origin = a.cors.clone();
+    let grace = seconds("--grace", a.grace)?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    runtime.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(addr)
+            .await
+            .with_context(|| format!("cannot listen on {addr}"))?;
+        let bound = listener.local_addr()?;
+        let state = AppState::new(c);
+        let router = step_serve::app(state.clone());
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(step_serve::serve(listener, router, async move {
+            let _ = stop_rx.await;
+        }));
+        let mut out = std::io::stdout();
+        writeln!(
+            out,
+            "step serve: listening on http://{bound} (model {}; the page is at http://{bound}/); SIGTERM or Ctrl-C to stop",
+            state.config().default_model
+        )?;
+        out.flush()?;
+        shutdown_signal().await;
+        state.drain();
+        let _ = stop_tx.send(());
+        eprintln!(
+            "step serve: stopping: no new plans; waiting up to {:.0} s for {} in flight",
+            grace.as_secs_f64(),
+            state.plans_in_flight()
+        );
+        match tokio::time::timeout(grace, server).await {
+            Ok(Ok(Ok(()))) => {
+                eprintln!("step serve: stopped");
+                Ok(0)
+            }
+            Ok(Ok(Err(e))) => Err(e).context("serving"),
+            Ok(Err(e)) => Err(anyhow::Error::new(e)).context("the server task"),
+            Err(_) => {
+                eprintln!(
+                    "step serve: {} plan(s) still running after the {:.0} s grace period: stopped anyway",
+                    state.plans_in_flight(),
+                    grace.as_secs_f64()
+                );
+                Ok(1)
+            }
+        }
+    })
+}
+
+/// `step bench serve`: the load test; prints its report.
+pub fn run_bench(a: &BenchServeArgs) -> Result<i32> {
+    let c = config(&a.serve)?;
+    let method: step_planner::Method = a.method.parse().map_err(anyhow::Error::msg)?;
+    if a.clients == 0 || a.requests == 0 {
+        bail!("--clients and --requests: at least 1 each");
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    let r = runtime.block_on(step_serve::bench::load(
+        c,
+        a.clients,
+        a.requests,
+        method.as_str(),
+    ))?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        let kib = |v: Option<u64>| {
+            v.map_or("n/a".to_string(), |k| {
+                format!("{:.1} MiB", k as f64 / 1024.0)
+            })
+        };
+        println!(
+            "step bench serve: {} clients × {} hand-overs, {} on {} over HTTP on 127.0.0.1",
+            r.clients, r.requests_per_client, r.method, r.model
+        );
+        println!(
+            "plans: {} ok, {} errors{}",
+            r.ok,
+            r.errors,
+            r.first_error
+                .as_deref()
+                .map(|e| format!(" (first: {e})"))
+                .unwrap_or_default()
+        );
+        println!(
+            "throughput: {:.1} plans/s over {:.2} s; latency p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+            r.plans_per_s, r.wall_s, r.p50_ms, r.p99_ms, r.max_ms
+        );
+        println!(
+            "memory (RSS): {} before, {} after",
+            kib(r.rss_before_kib),
+            kib(r.rss_after_kib)
+        );
+        println!("target: ≥ 200 plans/s at p99 < 50 ms (sim, 2 cores, release build)");
+    }
+    Ok(if r.errors == 0 { 0 } else { 1 })
+}
+
+/// Ctrl-C, or SIGTERM where there is one.
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}

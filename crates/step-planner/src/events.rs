@@ -1,0 +1,96 @@
+//! Progress events: what a plan has settled so far, reported as it forms.
+//!
+//! A caller that wants to show a plan while it is being made (the `step serve` stream,
+//! an operator's page) gives the planner a [`PlanEvents`] sink. The pipeline calls it
+//! when the task is estimated, when the state is estimated, after each rollout, and for
+//! each step as soon as it is *final*: a step is final once its rollout is truncated at
+//! the first minimum of `d_T` (SPEC §4.5), because a later rollout only appends. The
+//! sink observes; it never changes a query, an answer or the [`crate::PlanResult`]
+//! (a test compares the plans made with and without one).
+//!
+//! The sink is called from inside the pipeline's futures and must not block: push into
+//! an unbounded channel, or record and return.
+
+use std::fmt;
+use std::sync::Arc;
+
+use serde::Serialize;
+use step_world::{AssistanceParams, State, StepAction};
+
+use crate::result::{RolloutTrace, StageFailure};
+
+/// One event of a forming plan.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum PlanEvent {
+    /// Task estimation finished (`task` is None if it failed; the failures say why).
+    TaskEstimated {
+        /// The estimated (or given) task.
+        task: Option<String>,
+        /// The stage's failures, if any.
+        failures: Vec<StageFailure>,
+    },
+    /// State estimation finished (STEP only).
+    StateEstimated {
+        /// The estimated (or given) current state `S_k`.
+        state: Option<State>,
+        /// The stage's failures, if any.
+        failures: Vec<StageFailure>,
+    },
+    /// One rollout finished: what was predicted, propagated and kept.
+    Rollout {
+        /// The rollout's index, from 0.
+        index: usize,
+        /// Its trace, as it appears in [`crate::PlanResult::rollouts`].
+        trace: RolloutTrace,
+    },
+    /// A step of the plan is final.
+    Step {
+        /// Its index in [`crate::PlanResult::steps`].
+        index: usize,
+        /// The step.
+        step: StepAction,
+        /// Its assistance parameters (None for the baseline, or when no outcome of the
+        /// step reaches its predicted state).
+        params: Option<AssistanceParams>,
+        /// Whether it is flagged (a predicted state no outcome reaches).
+        flagged: bool,
+        /// The predicted state after it (None for the baseline).
+        state: Option<State>,
+        /// `d_T` of that state.
+        d_t: Option<u32>,
+    },
+}
+
+impl PlanEvent {
+    /// The event's name (its `event` tag).
+    pub fn name(&self) -> &'static str {
+        match self {
+            PlanEvent::TaskEstimated { .. } => "task_estimated",
+            PlanEvent::StateEstimated { .. } => "state_estimated",
+            PlanEvent::Rollout { .. } => "rollout",
+            PlanEvent::Step { .. } => "step",
+        }
+    }
+}
+
+/// Where a planner reports its [`PlanEvent`]s. Cheap to clone.
+#[derive(Clone)]
+pub struct PlanEvents(Arc<dyn Fn(PlanEvent) + Send + Sync>);
+
+impl PlanEvents {
+    /// A sink that calls `f` with every event (it must not block).
+    pub fn new(f: impl Fn(PlanEvent) + Send + Sync + 'static) -> Self {
+        Self(Arc::new(f))
+    }
+
+    pub(crate) fn emit(&self, event: PlanEvent) {
+        (self.0)(event);
+    }
+}
+
+impl fmt::Debug for PlanEvents {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("PlanEvents(..)")
+    }
+}

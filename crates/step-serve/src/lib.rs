@@ -1,0 +1,339 @@
+//! # step-serve: STEP as a service for a robot cell
+//!
+//! The paper's setting is live: an operator teleoperates two arms, hands over
+//! mid-assembly, and the robot must start assisting on the first predicted step. This
+//! crate is the long-running service a robot controller (a ROS 2 node, a PLC bridge, a
+//! Python script) calls, and the page a person at the cell watches.
+//!
+//! [`app`] builds the one [`axum::Router`] of the service from an [`AppState`]; the
+//! binary (`step serve`) binds it with [`serve`], tests drive it with
+//! `tower::ServiceExt::oneshot`. The routes ([`ROUTES`], documented in
+//! `GET /openapi.json`, [`openapi::document`]):
+//!
+//! | route | what |
+//! | --- | --- |
+//! | `POST /v1/plan` | one hand-over → exactly the JSON of `step plan --json` ([`step_eval::plan`]) |
+//! | `POST /v1/plan?stream=true` | the same as server-sent events while the plan forms: `task_estimated`, `state_estimated`, `rollout`, `step` (each as soon as it is final), then `done` with the JSON above, or `error` |
+//! | `POST /v1/render` | a state → the camera's view of it (PNG) |
+//! | `GET /v1/tasks`, `/v1/schema` | the tasks (as `step domain tasks --json`), the state's JSON Schema |
+//! | `GET /v1/options` | the methods (from [`step_planner::Method`]), the models (`sim`, `oracle`, the config's profiles), the schedules and modes, the limits |
+//! | `GET /v1/instances`, `/v1/instances/{id}` | the served dataset's instances and a hand-over cut from one (the page's "pick an instance") |
+//! | `GET /healthz`, `/metrics`, `/openapi.json`, `/` | liveness, Prometheus text, OpenAPI 3.1, the operator page |
+//!
+//! # Safe by default
+//!
+//! Bodies, images and step lists are capped ([`Limits`]; 413), at most
+//! [`Limits::max_concurrent_plans`] plans run at once (503 with `Retry-After` past that),
+//! every plan has a timeout (504, or an `error` event), a configured token is required as
+//! `Authorization: Bearer` on every route but `/healthz` and the page's static HTML at
+//! `/` (401; the page asks for the token and sends it with every request it makes), and no CORS header is sent
+//! unless an origin is configured. A model's API key stays inside the model client: no
+//! body, error or metric carries it (tests/security.rs serves a key through a fake
+//! endpoint and looks for it everywhere). [`AppState::drain`] makes plan routes answer 503
+//! while the plans in flight finish (SIGTERM in `step serve`).
+//!
+//! The simulated model `sim` plans from the request only (it sees the image through the
+//! served dataset's scene index); the oracle, which is handed the ground truth, plans only
+//! a dataset instance named by id.
+
+mod api;
+pub mod bench;
+mod error;
+pub mod metrics;
+pub mod openapi;
+mod plan;
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::future::Future;
+use std::io;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use axum::Router;
+use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
+use axum::http::{HeaderValue, Method as HttpMethod, StatusCode, header};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use step_llm::{ChatModel, StepConfig};
+use step_planner::{ExamplePool, SceneIndex};
+use step_sim::dataset::Dataset;
+use step_world::TaskSet;
+use tokio::net::TcpListener;
+use tokio::sync::Semaphore;
+
+pub use error::ApiError;
+pub use metrics::Metrics;
+pub use plan::{PlanRequest, Steps};
+
+/// Every route of the service, as (method, path): the router and the OpenAPI document
+/// are both checked against this list (tests/openapi.rs).
+pub const ROUTES: [(&str, &str); 12] = [
+    ("GET", "/"),
+    ("GET", "/healthz"),
+    ("GET", "/metrics"),
+    ("GET", "/openapi.json"),
+    ("GET", "/v1/tasks"),
+    ("GET", "/v1/schema"),
+    ("GET", "/v1/options"),
+    ("GET", "/v1/instances"),
+    ("GET", "/v1/instances/{id}"),
+    ("POST", "/v1/plan"),
+    ("POST", "/v1/render"),
+    ("OPTIONS", "/v1/plan"),
+];
+
+/// The caps of the service.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Limits {
+    /// Largest request body, in bytes (413 past it).
+    pub max_body_bytes: usize,
+    /// Largest image, decoded, in bytes (413 past it).
+    pub max_image_bytes: usize,
+    /// Most steps in a hand-over (413 past it).
+    pub max_steps: usize,
+    /// Plans running at once; more get 503 with `Retry-After`.
+    pub max_concurrent_plans: usize,
+    /// A plan still running after this is abandoned (504, or an `error` event).
+    pub plan_timeout: Duration,
+    /// The `Retry-After` of a 503, in seconds.
+    pub retry_after_secs: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_body_bytes: 8 * 1024 * 1024,
+            max_image_bytes: 4 * 1024 * 1024,
+            max_steps: 200,
+            max_concurrent_plans: 32,
+            plan_timeout: Duration::from_secs(120),
+            retry_after_secs: 1,
+        }
+    }
+}
+
+/// A bearer token the service requires. Never printed.
+#[derive(Clone, PartialEq, Eq)]
+pub struct Token(String);
+
+impl Token {
+    /// A token; blank is none.
+    pub fn new(token: impl Into<String>) -> Option<Self> {
+        let t = token.into();
+        let t = t.trim();
+        (!t.is_empty()).then(|| Self(t.to_string()))
+    }
+
+    /// Whether `given` is this token (compared in time independent of where they differ).
+    fn matches(&self, given: &str) -> bool {
+        let (a, b) = (self.0.as_bytes(), given.as_bytes());
+        a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+    }
+}
+
+impl fmt::Debug for Token {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("Token([redacted])")
+    }
+}
+
+/// How to read environment variables (the model profiles' keys): the process
+/// environment in the binary, a map in tests.
+pub type Env = Arc<dyn Fn(&str) -> Option<String> + Send + Sync>;
+
+/// What the service serves: the tasks, the dataset the simulated model sees and the page
+/// picks instances from, the model profiles, the defaults and the limits.
+#[derive(Clone)]
+pub struct ServeConfig {
+    /// The tasks.
+    pub tasks: Arc<TaskSet>,
+    /// The dataset of `--scenes`: its instances (the page's picker; the oracle's truth).
+    pub dataset: Option<Arc<Dataset>>,
+    /// The images the simulated model can see.
+    pub scenes: Arc<SceneIndex>,
+    /// The in-context examples.
+    pub pool: Arc<ExamplePool>,
+    /// The model profiles and prices.
+    pub step_config: StepConfig,
+    /// Where profile keys are read from.
+    pub env: Env,
+    /// The model of a request that names none (`sim`, `oracle` or a profile).
+    pub default_model: String,
+    /// `sim` behind the latency model at this scale (1.0: GPT-4o-like timing), so the
+    /// stream and the page can be watched as they would be with a real model.
+    pub sim_latency: Option<f64>,
+    /// The caps.
+    pub limits: Limits,
+    /// A bearer token required on every route but `/healthz`.
+    pub token: Option<Token>,
+    /// The one origin allowed cross-origin requests (none: no CORS headers at all).
+    pub cors_origin: Option<String>,
+}
+
+impl ServeConfig {
+    /// The built-in tasks and profiles, an empty scene index, no dataset, `sim` as the
+    /// default model and the default limits (tests and embedders fill in the rest).
+    pub fn new(tasks: Arc<TaskSet>, step_config: StepConfig) -> Self {
+        Self {
+            tasks,
+            dataset: None,
+            scenes: Arc::new(SceneIndex::new()),
+            pool: Arc::new(ExamplePool::new(Vec::new())),
+            step_config,
+            env: Arc::new(|_| None),
+            default_model: "sim".into(),
+            sim_latency: None,
+            limits: Limits::default(),
+            token: None,
+            cors_origin: None,
+        }
+    }
+
+    /// The served dataset: its instances, its images (what `sim` sees) and its example
+    /// pool.
+    pub fn with_dataset(mut self, ds: Dataset) -> Result<Self, step_eval::EvalError> {
+        self.scenes = Arc::new(step_eval::handover::scene_index(&ds)?);
+        self.pool = Arc::new(step_eval::handover::example_pool(&ds)?);
+        self.dataset = Some(Arc::new(ds));
+        Ok(self)
+    }
+}
+
+/// The service's state, built once and shared by every request.
+pub struct AppState {
+    config: ServeConfig,
+    metrics: Metrics,
+    slots: Arc<Semaphore>,
+    draining: AtomicBool,
+    /// Model clients by profile name, built on first use.
+    clients: Mutex<BTreeMap<String, Arc<dyn ChatModel>>>,
+}
+
+impl AppState {
+    /// The state for `config`.
+    pub fn new(config: ServeConfig) -> Arc<Self> {
+        let slots = Arc::new(Semaphore::new(config.limits.max_concurrent_plans.max(1)));
+        Arc::new(Self {
+            config,
+            metrics: Metrics::default(),
+            slots,
+            draining: AtomicBool::new(false),
+            clients: Mutex::new(BTreeMap::new()),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ServeConfig {
+        &self.config
+    }
+
+    /// The metrics.
+    pub fn metrics(&self) -> &Metrics {
+        &self.metrics
+    }
+
+    /// From now on, plan requests are refused (503) while the plans in flight finish.
+    pub fn drain(&self) {
+        self.draining.store(true, Ordering::SeqCst);
+    }
+
+    /// Whether [`Self::drain`] was called.
+    pub fn draining(&self) -> bool {
+        self.draining.load(Ordering::SeqCst)
+    }
+
+    /// Plans running now.
+    pub fn plans_in_flight(&self) -> usize {
+        self.config.limits.max_concurrent_plans.max(1) - self.slots.available_permits()
+    }
+}
+
+/// The service's router (see the crate docs), built once for `state`.
+pub fn app(state: Arc<AppState>) -> Router {
+    let body_limit = state.config.limits.max_body_bytes;
+    Router::new()
+        .route("/", get(api::page))
+        .route("/healthz", get(api::health))
+        .route("/metrics", get(api::metrics))
+        .route("/openapi.json", get(api::openapi))
+        .route("/v1/tasks", get(api::tasks))
+        .route("/v1/schema", get(api::schema))
+        .route("/v1/options", get(api::options))
+        .route("/v1/instances", get(api::instances))
+        .route("/v1/instances/{id}", get(api::instance))
+        .route("/v1/plan", post(plan::plan).options(api::preflight))
+        .route("/v1/render", post(api::render))
+        .fallback(api::not_found)
+        .method_not_allowed_fallback(api::method_not_allowed)
+        .layer(DefaultBodyLimit::max(body_limit))
+        .layer(middleware::from_fn_with_state(state.clone(), guard))
+        .with_state(state)
+}
+
+/// Every request: the bearer token (not on `/healthz`), CORS headers when an origin is
+/// configured, and the request metrics.
+async fn guard(State(state): State<Arc<AppState>>, req: Request, next: Next) -> Response {
+    let started = std::time::Instant::now();
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map_or_else(|| "unmatched".to_string(), |m| m.as_str().to_string());
+    let path = req.uri().path().to_string();
+    let preflight = req.method() == HttpMethod::OPTIONS;
+    let mut resp = match &state.config.token {
+        // `/` is the page's static HTML (no data): a browser cannot send a bearer token
+        // when it opens a page, so the page asks for the token and sends it itself.
+        Some(token) if path != "/healthz" && path != "/" && !preflight => {
+            let given = req
+                .headers()
+                .get(header::AUTHORIZATION)
+                .and_then(|v| v.to_str().ok())
+                .and_then(|v| {
+                    let (scheme, rest) = v.trim().split_once(' ')?;
+                    scheme.eq_ignore_ascii_case("bearer").then(|| rest.trim())
+                });
+            match given {
+                Some(g) if token.matches(g) => next.run(req).await,
+                Some(_) => ApiError::new(
+                    StatusCode::UNAUTHORIZED,
+                    "unauthorized",
+                    "the bearer token is wrong",
+                )
+                .into_response(),
+                None => ApiError::new(
+                    StatusCode::UNAUTHORIZED,
+                    "unauthorized",
+                    "this server requires `Authorization: Bearer <token>`",
+                )
+                .into_response(),
+            }
+        }
+        _ => next.run(req).await,
+    };
+    if let Some(origin) = &state.config.cors_origin
+        && let Ok(v) = HeaderValue::from_str(origin)
+    {
+        let h = resp.headers_mut();
+        h.insert(header::ACCESS_CONTROL_ALLOW_ORIGIN, v);
+        h.insert(header::VARY, HeaderValue::from_static("Origin"));
+    }
+    state
+        .metrics
+        .record_request(&route, resp.status().as_u16(), started.elapsed());
+    resp
+}
+
+/// Serves `router` on `listener` until `shutdown` resolves, then stops accepting
+/// connections and waits for the requests in flight (streams included) to finish.
+pub async fn serve(
+    listener: TcpListener,
+    router: Router,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> io::Result<()> {
+    axum::serve(listener, router)
+        .with_graceful_shutdown(shutdown)
+        .await
+}

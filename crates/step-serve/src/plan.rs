@@ -1,0 +1,558 @@
+//! `POST /v1/plan`: one hand-over, planned; the whole result, or its events as they come.
+
+use std::convert::Infallible;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use axum::body::{Body, Bytes};
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{Query, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use base64::Engine as _;
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+use step_eval::plan::{PlanOptions, plan_json};
+use step_llm::{ChatModel, LatencyModel, LatencyProfile, OpenAiClient, Recorder, Selection};
+use step_planner::{
+    HandOver, Method, PlanEvent, PlanEvents, PlanResult, Planner, PlannerError, Propagation,
+    SIM_LABEL, Schedule, SimModel, SimProfile, StateText,
+};
+use step_world::StepAction;
+use tokio::sync::{OwnedSemaphorePermit, mpsc};
+
+use crate::AppState;
+use crate::error::ApiError;
+
+/// The steps so far: a list of step texts, or one text with a step per line.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Steps {
+    /// One step text per item.
+    List(Vec<String>),
+    /// One step per line.
+    Lines(String),
+}
+
+/// The body of `POST /v1/plan`: a hand-over (`steps` + `image_png_base64`, or a dataset
+/// `instance` at a `completion`), the method, the model and `step plan`'s options.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanRequest {
+    /// The operator's steps so far.
+    pub steps: Option<Steps>,
+    /// The workstation image after them, base64 PNG (a `data:image/png;base64,` prefix
+    /// is accepted).
+    pub image_png_base64: Option<String>,
+    /// A dataset instance to take the hand-over from instead (with `completion`).
+    pub instance: Option<String>,
+    /// Task completion % of the instance's hand-over (default 50).
+    pub completion: Option<u32>,
+    /// `step`, `baseline`, … (default `step`).
+    pub method: Option<String>,
+    /// `sim`, `oracle` or a model profile (default: the server's `--model`).
+    pub model: Option<String>,
+    /// Maximum rollouts (default 3).
+    pub rollouts: Option<u32>,
+    /// The order of STEP's queries (time only).
+    pub schedule: Option<String>,
+    /// State propagation.
+    pub propagation: Option<String>,
+    /// How states are written.
+    pub state_text: Option<String>,
+    /// Seed of the simulated model (default 0).
+    pub seed: Option<u64>,
+}
+
+/// `?stream=true`.
+#[derive(Debug, Deserialize)]
+pub(crate) struct PlanQuery {
+    #[serde(default)]
+    stream: bool,
+}
+
+/// A request checked and resolved: what to plan, with what.
+struct Job {
+    method: Method,
+    model_name: String,
+    hand_over: HandOver,
+    options: PlanOptions,
+}
+
+fn parse_text<T: std::str::FromStr<Err = String>>(
+    v: Option<&str>,
+    default: T,
+    field: &str,
+) -> Result<T, ApiError> {
+    match v {
+        None => Ok(default),
+        Some(s) => s
+            .parse()
+            .map_err(|e: String| ApiError::bad_request(format!("{field}: {e}"))),
+    }
+}
+
+fn decode_image(text: &str, max: usize) -> Result<Vec<u8>, ApiError> {
+    let b64 = text
+        .strip_prefix("data:image/png;base64,")
+        .unwrap_or(text)
+        .trim();
+    // Four base64 characters carry three bytes: refuse a too-large image before decoding.
+    if b64.len() / 4 * 3 > max + 3 {
+        return Err(ApiError::too_large(format!(
+            "image_png_base64: the image is over the {max}-byte cap"
+        )));
+    }
+    let png = base64::engine::general_purpose::STANDARD
+        .decode(b64)
+        .map_err(|e| ApiError::bad_request(format!("image_png_base64: not base64 ({e})")))?;
+    if png.len() > max {
+        return Err(ApiError::too_large(format!(
+            "image_png_base64: the image is {} bytes, over the {max}-byte cap",
+            png.len()
+        )));
+    }
+    if !png.starts_with(b"\x89PNG\r\n\x1a\n") {
+        return Err(ApiError::bad_request("image_png_base64: not a PNG image"));
+    }
+    Ok(png)
+}
+
+fn parse_steps(steps: &Steps, max: usize) -> Result<Vec<StepAction>, ApiError> {
+    let lines: Vec<&str> = match steps {
+        Steps::List(v) => v.iter().map(String::as_str).collect(),
+        Steps::Lines(s) => s.lines().filter(|l| !l.trim().is_empty()).collect(),
+    };
+    if lines.len() > max {
+        return Err(ApiError::too_large(format!(
+            "steps: {} steps, over the cap of {max}",
+            lines.len()
+        )));
+    }
+    lines
+        .iter()
+        .enumerate()
+        .map(|(i, l)| {
+            l.parse::<StepAction>()
+                .map_err(|e| ApiError::bad_request(format!("steps[{i}]: {e}")))
+        })
+        .collect()
+}
+
+impl AppState {
+    /// Checks a request and resolves its hand-over, method, model and options.
+    fn job(&self, req: &PlanRequest) -> Result<Job, ApiError> {
+        let limits = &self.config.limits;
+        let method = parse_text(req.method.as_deref(), Method::Step, "method")?;
+        let defaults = PlanOptions::default();
+        let options = PlanOptions {
+            rollouts: req.rollouts.unwrap_or(defaults.rollouts),
+            schedule: parse_text::<Schedule>(
+                req.schedule.as_deref(),
+                defaults.schedule,
+                "schedule",
+            )?,
+            propagation: parse_text::<Propagation>(
+                req.propagation.as_deref(),
+                defaults.propagation,
+                "propagation",
+            )?,
+            state_text: parse_text::<StateText>(
+                req.state_text.as_deref(),
+                defaults.state_text,
+                "state_text",
+            )?,
+            seed: req.seed.unwrap_or(defaults.seed),
+        };
+        if options.rollouts > 20 {
+            return Err(ApiError::bad_request(format!(
+                "rollouts: {} is more than 20",
+                options.rollouts
+            )));
+        }
+        let model_name = req
+            .model
+            .clone()
+            .unwrap_or_else(|| self.config.default_model.clone());
+        if model_name != "sim"
+            && model_name != "oracle"
+            && !self.config.step_config.profiles.contains_key(&model_name)
+        {
+            return Err(ApiError::bad_request(format!(
+                "model: unknown model `{model_name}` (expected sim, oracle or a profile: {})",
+                self.model_names().join(", ")
+            )));
+        }
+        let hand_over = match (&req.instance, &req.steps, &req.image_png_base64) {
+            (Some(id), None, None) => {
+                let completion = req.completion.unwrap_or(50);
+                if completion > 100 {
+                    return Err(ApiError::bad_request("completion: a percentage, 0 to 100"));
+                }
+                self.instance_hand_over(id, completion, model_name == "oracle")?
+            }
+            (Some(_), _, _) => {
+                return Err(ApiError::bad_request(
+                    "give either `instance` or `steps` and `image_png_base64`, not both",
+                ));
+            }
+            (None, Some(steps), Some(image)) => {
+                if model_name == "oracle" {
+                    return Err(ApiError::bad_request(
+                        "model: the oracle plans from the ground truth of a dataset instance: give `instance`",
+                    ));
+                }
+                let steps = parse_steps(steps, limits.max_steps)?;
+                let png = decode_image(image, limits.max_image_bytes)?;
+                HandOver::new(steps, png)
+            }
+            (None, _, _) => {
+                return Err(ApiError::bad_request(
+                    "give a hand-over: `steps` and `image_png_base64`, or `instance` (and `completion`)",
+                ));
+            }
+        };
+        Ok(Job {
+            method,
+            model_name,
+            hand_over,
+            options,
+        })
+    }
+
+    /// The hand-over of a served dataset instance; the oracle is handed its truth.
+    fn instance_hand_over(
+        &self,
+        id: &str,
+        completion: u32,
+        truth: bool,
+    ) -> Result<HandOver, ApiError> {
+        let ds = self.config.dataset.as_ref().ok_or_else(|| {
+            ApiError::bad_request(
+                "instance: this server serves no dataset (start it with --scenes DIR)",
+            )
+        })?;
+        let inst = ds.get(id).ok_or_else(|| {
+            ApiError::new(
+                StatusCode::NOT_FOUND,
+                "not_found",
+                format!("instance: no instance `{id}`"),
+            )
+        })?;
+        let mut h = step_eval::handover::hand_over(ds, inst, completion)
+            .map_err(|e| ApiError::bad_request(format!("instance: {e}")))?;
+        if truth {
+            let k = step_eval::cut(inst.len(), completion);
+            step_eval::handover::give_truth(&mut h, inst, k, true, true);
+        }
+        Ok(h)
+    }
+
+    /// `sim`, `oracle` and the config's profiles.
+    pub(crate) fn model_names(&self) -> Vec<String> {
+        let mut v = vec!["sim".to_string(), "oracle".to_string()];
+        v.extend(self.config.step_config.profiles.keys().cloned());
+        v
+    }
+
+    /// The client of a profile, built on first use.
+    fn client(&self, name: &str) -> Result<Arc<dyn ChatModel>, ApiError> {
+        let mut clients = match self.clients.lock() {
+            Ok(g) => g,
+            Err(p) => p.into_inner(),
+        };
+        if let Some(c) = clients.get(name) {
+            return Ok(c.clone());
+        }
+        step_llm::install_crypto_provider();
+        let env = self.config.env.clone();
+        let client = OpenAiClient::from_config(&self.config.step_config, Some(name), &*env)
+            .map_err(|e| {
+                ApiError::new(
+                    StatusCode::BAD_REQUEST,
+                    "model_not_configured",
+                    format!("model `{name}`: {e}"),
+                )
+            })?;
+        let model: Arc<dyn ChatModel> = Arc::new(client);
+        clients.insert(name.to_string(), model.clone());
+        Ok(model)
+    }
+
+    fn planner(&self, job: &Job, recorder: &Recorder) -> Result<Planner, ApiError> {
+        let c = &self.config;
+        let config = job.options.pipeline_config();
+        let planner = match job.model_name.as_str() {
+            "oracle" => Ok(Planner::oracle(c.tasks.clone())),
+            "sim" => match c.sim_latency {
+                None => Planner::sim(
+                    job.options.seed,
+                    SimProfile::default(),
+                    c.scenes.clone(),
+                    recorder.clone(),
+                    c.tasks.clone(),
+                    c.pool.clone(),
+                    config,
+                ),
+                Some(scale) => {
+                    let sim: Arc<dyn ChatModel> = Arc::new(SimModel::new(
+                        job.options.seed,
+                        SimProfile::default(),
+                        c.tasks.clone(),
+                        c.scenes.clone(),
+                    ));
+                    let model = Arc::new(LatencyModel::new(
+                        sim,
+                        LatencyProfile::default().with_scale(scale),
+                    ));
+                    Planner::llm(
+                        model,
+                        recorder.clone(),
+                        Selection::MaxLogprob,
+                        c.tasks.clone(),
+                        c.pool.clone(),
+                        config,
+                    )
+                    .map(|p| p.labelled(SIM_LABEL))
+                }
+            },
+            profile => {
+                // No response cache: a live cell asks afresh for every hand-over.
+                let model = self.client(profile)?;
+                let simulated = c
+                    .step_config
+                    .resolve(Some(profile), &*c.env)
+                    .map(|r| r.simulated)
+                    .unwrap_or(false);
+                Planner::llm(
+                    model,
+                    recorder.clone(),
+                    Selection::MaxLogprob,
+                    c.tasks.clone(),
+                    c.pool.clone(),
+                    config,
+                )
+                .map(|p| {
+                    if simulated {
+                        p.labelled(step_eval::run::SIM_HTTP_LABEL)
+                    } else {
+                        p
+                    }
+                })
+            }
+        };
+        planner.map_err(planner_error)
+    }
+
+    fn finish(
+        &self,
+        job: &Job,
+        outcome: Result<&PlanResult, &'static str>,
+        recorder: &Recorder,
+        took: Duration,
+    ) -> step_llm::CallSummary {
+        let summary = recorder.summary(&self.config.step_config.prices);
+        let (label, kinds) = match outcome {
+            Ok(r) if r.failures.is_empty() => ("ok", Vec::new()),
+            Ok(r) => (
+                "stage_failure",
+                r.failures
+                    .iter()
+                    .map(|f| format!("{:?}", f.kind).to_ascii_lowercase())
+                    .collect(),
+            ),
+            Err(e) => (e, Vec::new()),
+        };
+        self.metrics.record_plan(
+            job.method.as_str(),
+            &job.model_name,
+            label,
+            took,
+            &summary,
+            &kinds,
+        );
+        summary
+    }
+
+    fn slot(self: &Arc<Self>) -> Result<OwnedSemaphorePermit, ApiError> {
+        if self.draining() {
+            self.metrics.record_refused("draining");
+            return Err(ApiError::unavailable(
+                "shutting_down",
+                "the server is shutting down: no new plans",
+                self.config.limits.retry_after_secs,
+            ));
+        }
+        self.slots.clone().try_acquire_owned().map_err(|_| {
+            self.metrics.record_refused("busy");
+            ApiError::unavailable(
+                "busy",
+                format!(
+                    "{} plans are running, the most this server runs at once: retry later",
+                    self.config.limits.max_concurrent_plans
+                ),
+                self.config.limits.retry_after_secs,
+            )
+        })
+    }
+}
+
+fn internal(e: impl std::fmt::Display) -> ApiError {
+    ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string())
+}
+
+fn planner_error(e: PlannerError) -> ApiError {
+    match e {
+        PlannerError::BadImage { .. } => ApiError::bad_request(format!("image_png_base64: {e}")),
+        PlannerError::NoGroundTruth { .. } | PlannerError::BadGroundTruth { .. } => {
+            ApiError::bad_request(e.to_string())
+        }
+        other => internal(other),
+    }
+}
+
+fn timeout_error(t: Duration) -> ApiError {
+    ApiError::new(
+        StatusCode::GATEWAY_TIMEOUT,
+        "timeout",
+        format!("the plan took longer than the {} s limit", t.as_secs_f64()),
+    )
+}
+
+/// The handler.
+pub(crate) async fn plan(
+    State(state): State<Arc<AppState>>,
+    Query(query): Query<PlanQuery>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> Response {
+    match plan_inner(state, query.stream, &headers, body).await {
+        Ok(r) => r,
+        Err(e) => e.into_response(),
+    }
+}
+
+async fn plan_inner(
+    state: Arc<AppState>,
+    stream: bool,
+    headers: &HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Response, ApiError> {
+    let refuse = |reason: &'static str, e: ApiError| {
+        state.metrics.record_refused(reason);
+        e
+    };
+    let body = body.map_err(|e| {
+        if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            refuse(
+                "too_large",
+                ApiError::too_large(format!(
+                    "the body is over the {}-byte cap",
+                    state.config.limits.max_body_bytes
+                )),
+            )
+        } else {
+            refuse("bad_request", ApiError::bad_request(e.body_text()))
+        }
+    })?;
+    let json_type = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_none_or(|v| v.trim_start().starts_with("application/json"));
+    if !json_type {
+        return Err(refuse(
+            "bad_request",
+            ApiError::new(
+                StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                "unsupported_media_type",
+                "send the hand-over as application/json",
+            ),
+        ));
+    }
+    let req: PlanRequest = serde_json::from_slice(&body)
+        .map_err(|e| refuse("bad_request", ApiError::bad_request(format!("body: {e}"))))?;
+    let job = state.job(&req).map_err(|e| {
+        let reason = if e.status == StatusCode::PAYLOAD_TOO_LARGE {
+            "too_large"
+        } else {
+            "bad_request"
+        };
+        refuse(reason, e)
+    })?;
+    let permit = state.slot()?;
+    let recorder = step_llm::Recorder::new();
+    let planner = state.planner(&job, &recorder)?;
+    let timeout = state.config.limits.plan_timeout;
+    if !stream {
+        let started = Instant::now();
+        let run = planner.run(job.method, &job.hand_over);
+        let outcome = tokio::time::timeout(timeout, run).await;
+        drop(permit);
+        let took = started.elapsed();
+        return match outcome {
+            Err(_) => {
+                state.finish(&job, Err("timeout"), &recorder, took);
+                Err(timeout_error(timeout))
+            }
+            Ok(Err(e)) => {
+                state.finish(&job, Err("error"), &recorder, took);
+                Err(planner_error(e))
+            }
+            Ok(Ok(result)) => {
+                let summary = state.finish(&job, Ok(&result), &recorder, took);
+                Ok(axum::Json(plan_json(&result, &summary, took)).into_response())
+            }
+        };
+    }
+    let (tx, rx) = mpsc::unbounded_channel::<String>();
+    let events = {
+        let tx = tx.clone();
+        PlanEvents::new(move |e: PlanEvent| {
+            let _ = tx.send(sse(e.name(), &e));
+        })
+    };
+    let worker = state.clone();
+    tokio::spawn(async move {
+        let _permit = permit;
+        let started = Instant::now();
+        let run = planner.run_with_events(job.method, &job.hand_over, &events);
+        let outcome = tokio::time::timeout(timeout, run).await;
+        let took = started.elapsed();
+        let last = match outcome {
+            Err(_) => {
+                worker.finish(&job, Err("timeout"), &recorder, took);
+                sse("error", &timeout_error(timeout).body())
+            }
+            Ok(Err(e)) => {
+                worker.finish(&job, Err("error"), &recorder, took);
+                sse("error", &planner_error(e).body())
+            }
+            Ok(Ok(result)) => {
+                let summary = worker.finish(&job, Ok(&result), &recorder, took);
+                sse("done", &plan_json(&result, &summary, took))
+            }
+        };
+        let _ = tx.send(last);
+    });
+    let body = futures_util::stream::unfold(rx, |mut rx| async move {
+        rx.recv()
+            .await
+            .map(|frame| (Ok::<_, Infallible>(Bytes::from(frame)), rx))
+    });
+    Ok((
+        [
+            (header::CONTENT_TYPE, "text/event-stream"),
+            (header::CACHE_CONTROL, "no-cache"),
+        ],
+        Body::from_stream(body),
+    )
+        .into_response())
+}
+
+/// One server-sent event.
+fn sse(name: &str, data: &impl Serialize) -> String {
+    let data = serde_json::to_string(data).unwrap_or_else(|e| {
+        json!({"error": {"status": 500, "code": "internal", "message": e.to_string()}}).to_string()
+    });
+    format!("event: {name}\ndata: {data}\n\n")
+}
