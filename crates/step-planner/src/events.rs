@@ -3,8 +3,12 @@
 //! A caller that wants to show a plan while it is being made (the `step serve` stream,
 //! an operator's page) gives the planner a [`PlanEvents`] sink. The pipeline calls it
 //! when the task is estimated, when the state is estimated, after each rollout, and for
-//! each step as soon as it is *final*: a step is final once its rollout is truncated at
-//! the first minimum of `d_T` (SPEC §4.5), because a later rollout only appends. The
+//! each step as soon as it is *final*. Truncation (SPEC §4.5) keeps a rollout's steps up
+//! to the first minimum of `d_T`; a later state can only move that minimum further on,
+//! never back, so a propagated step that lies before the first minimum seen so far is
+//! kept whatever comes next, and is reported then — while the rest of the rollout is
+//! still being propagated — not when the rollout or the plan is done. (A later rollout
+//! only appends.) The
 //! sink observes; it never changes a query, an answer or the [`crate::PlanResult`]
 //! (a test compares the plans made with and without one).
 //!

@@ -151,6 +151,39 @@ impl Pipeline {
         self.label.clone()
     }
 
+    /// Reports the steps of the rollout in `trace` that are final, beyond the first
+    /// `reported`, as [`PlanEvent::Step`]s numbered from `base` (the plan's steps before
+    /// this rollout). A propagated step is final as soon as it lies before the first
+    /// minimum of `d_T` seen so far: a later state can only move the first minimum
+    /// further on, never back, so truncation keeps it whatever comes next. The steps up
+    /// to the first state that gets closer to the goal than every state before it are
+    /// thus reported while the rest of the rollout is still being propagated.
+    fn report_final(&self, task: &Task, trace: &RolloutTrace, reported: &mut usize, base: usize) {
+        if self.events.is_none() {
+            return;
+        }
+        let now = keep_until_first_min(&trace.d_t);
+        for i in *reported..now {
+            let (Some(step), Some(before), Some(after)) = (
+                trace.predicted.get(i),
+                trace.states.get(i),
+                trace.states.get(i + 1),
+            ) else {
+                break;
+            };
+            let params = params_between(before, step, after);
+            self.emit(|| PlanEvent::Step {
+                index: base + i,
+                step: *step,
+                params,
+                flagged: params.is_none(),
+                state: Some(*after),
+                d_t: Some(task.distance(after)),
+            });
+            *reported = i + 1;
+        }
+    }
+
     /// Every option that changes the outputs of `method`.
     pub fn options(&self, method: &str) -> BTreeMap<String, String> {
         let c = &self.config;
@@ -354,6 +387,8 @@ impl Pipeline {
             };
             let mut prop_history = history.clone();
             let mut failed = false;
+            // Steps of this rollout already reported final (see `report_final`).
+            let mut reported = 0;
             if self.config.schedule.speculative() && rollout + 1 < self.config.max_rollouts {
                 self.speculate_next_rollout(task, &history, current, &predicted, &mut prefetch);
             }
@@ -366,6 +401,7 @@ impl Pipeline {
                             trace.d_t.push(task.distance(&p.state));
                             trace.states.push(p.state);
                         }
+                        self.report_final(task, &trace, &mut reported, out.steps.len());
                     }
                     Err(fail) => {
                         out.failures.push(fail);
@@ -416,6 +452,7 @@ impl Pipeline {
                         trace.d_t.push(task.distance(&p.state));
                         trace.states.push(p.state);
                         prop_history.push(*action);
+                        self.report_final(task, &trace, &mut reported, out.steps.len());
                     }
                     Err(fail) => {
                         out.failures.push(fail);
@@ -428,6 +465,7 @@ impl Pipeline {
             // further rollout is attempted.
             let kept = keep_until_first_min(&trace.d_t);
             trace.kept = kept;
+            self.report_final(task, &trace, &mut reported, out.steps.len());
             for i in 0..kept {
                 let (Some(step), Some(before), Some(after)) = (
                     predicted.get(i),
@@ -440,14 +478,6 @@ impl Pipeline {
                 if params.is_none() {
                     out.flags.push(out.steps.len());
                 }
-                self.emit(|| PlanEvent::Step {
-                    index: out.steps.len(),
-                    step: *step,
-                    params,
-                    flagged: params.is_none(),
-                    state: Some(*after),
-                    d_t: Some(task.distance(after)),
-                });
                 out.steps.push(*step);
                 out.params.push(params);
                 out.states.push(*after);
