@@ -148,7 +148,6 @@ fn config(a: &ServeArgs) -> Result<ServeConfig> {
 /// Serves until SIGTERM or Ctrl-C, then lets the plans in flight finish within
 /// `--grace`; returns the exit code (0, or 1 if plans were cut off by the grace period).
 pub fn run_serve(a: &ServeCmdArgs) -> Result<i32> {
-    let mut c = config(&a.serve)?;
     let addr: SocketAddr = a
         .addr
         .parse()
@@ -163,6 +162,7 @@ pub fn run_serve(a: &ServeCmdArgs) -> Result<i32> {
             "--addr {addr} is reachable from other machines: give --token (or STEP_SERVE_TOKEN) so every request must carry it"
         );
     }
+    let mut c = config(&a.serve)?;
     c.token = token;
     c.cors_origin = a.cors.clone();
     let grace = seconds("--grace", a.grace)?;

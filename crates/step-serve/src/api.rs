@@ -166,7 +166,8 @@ struct RenderRequest {
     height: Option<u32>,
 }
 
-/// A state (SPEC JSON) → the camera's view of it, as PNG.
+/// A state (SPEC JSON) → the camera's view of it, as PNG (a state that breaks a rule is
+/// 400, naming the rule).
 pub(crate) async fn render(body: Result<Bytes, BytesRejection>) -> Result<Response, ApiError> {
     let body = body.map_err(|e| {
         if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
@@ -179,9 +180,11 @@ pub(crate) async fn render(body: Result<Bytes, BytesRejection>) -> Result<Respon
         serde_json::from_slice(&body).map_err(|e| ApiError::bad_request(format!("body: {e}")))?;
     let state = WorldState::from_json(&req.state.to_string())
         .map_err(|e| ApiError::bad_request(format!("state: {e}")))?;
+    // An estimated state may break the rules (a model's perception error); the renderer
+    // lays out legal states only, so the answer names the rule.
     state
         .validate()
-        .map_err(|e| ApiError::bad_request(format!("state: {e}")))?;
+        .map_err(|e| ApiError::bad_request(format!("state: {e}: it cannot be drawn")))?;
     let (width, height) = (req.width.unwrap_or(320), req.height.unwrap_or(240));
     if !(16..=1920).contains(&width) || !(16..=1440).contains(&height) {
         return Err(ApiError::bad_request(
@@ -193,7 +196,7 @@ pub(crate) async fn render(body: Result<Bytes, BytesRejection>) -> Result<Respon
     let png = tokio::task::spawn_blocking(move || render_state_png(&state, &opts))
         .await
         .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?
-        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?;
+        .map_err(|e| ApiError::bad_request(format!("state: cannot be drawn: {e}")))?;
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 

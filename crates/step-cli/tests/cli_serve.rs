@@ -1,0 +1,336 @@
+//! `step serve` through the binary, over real HTTP on 127.0.0.1: the plan JSON is the
+//! one `step plan --json` prints for the same hand-over, the README's curl example is
+//! accepted, SIGTERM lets the plan in flight finish and refuses new ones, and binding
+//! beyond loopback needs a token.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::Path;
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::{Value, json};
+
+fn step(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_step"))
+        .args(args)
+        .env_remove("OPENAI_API_KEY")
+        .env_remove("OPENAI_BASE_URL")
+        .env_remove("STEP_SERVE_TOKEN")
+        .output()
+        .unwrap()
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn dataset(dir: &Path) {
+    let out = step(&[
+        "dataset",
+        "generate",
+        "--out",
+        dir.to_str().unwrap(),
+        "--instances",
+        "8",
+        "--seed",
+        "3",
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+}
+
+/// A running `step serve`; killed when dropped.
+struct Server {
+    child: Child,
+    addr: String,
+}
+
+impl Server {
+    fn start(ds: &Path, extra: &[&str]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_step"))
+            .args([
+                "serve",
+                "--model",
+                "sim",
+                "--addr",
+                "127.0.0.1:0",
+                "--scenes",
+            ])
+            .arg(ds)
+            .args(extra)
+            .env_remove("OPENAI_API_KEY")
+            .env_remove("OPENAI_BASE_URL")
+            .env_remove("STEP_SERVE_TOKEN")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let addr = line
+            .split("http://")
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next())
+            .unwrap_or_else(|| panic!("no address in {line:?}"))
+            .to_string();
+        Server { child, addr }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+struct Answer {
+    status: u16,
+    head: String,
+    body: String,
+}
+
+impl Answer {
+    fn json(&self) -> Value {
+        serde_json::from_str(&self.body).unwrap_or_else(|e| panic!("{e}: {}", self.body))
+    }
+}
+
+/// One HTTP/1.1 request on its own connection.
+fn http(addr: &str, method: &str, path: &str, body: Option<&Value>) -> std::io::Result<Answer> {
+    let mut s = TcpStream::connect(addr)?;
+    s.set_read_timeout(Some(Duration::from_secs(120)))?;
+    let payload = body.map(Value::to_string).unwrap_or_default();
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{payload}",
+        payload.len()
+    )?;
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw)?;
+    let raw = String::from_utf8_lossy(&raw).into_owned();
+    let (head, body) = raw.split_once("\r\n\r\n").unwrap_or((&raw, ""));
+    let status = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    Ok(Answer {
+        status,
+        head: head.to_string(),
+        body: body.to_string(),
+    })
+}
+
+fn timeless(mut v: Value) -> Value {
+    for p in [
+        "/wall_ms",
+        "/calls/critical_path_ms",
+        "/calls/total_latency_ms",
+    ] {
+        if let Some(x) = v.pointer_mut(p) {
+            *x = Value::Null;
+        }
+    }
+    v
+}
+
+#[test]
+fn the_service_answers_exactly_what_step_plan_json_prints() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("ds");
+    dataset(&ds);
+    let d = ds.to_str().unwrap();
+    let server = Server::start(&ds, &[]);
+
+    // A dataset hand-over, named by instance.
+    let cli = step(&[
+        "plan",
+        "--dataset",
+        d,
+        "--instance",
+        "0005",
+        "--model",
+        "sim",
+        "--json",
+    ]);
+    assert!(
+        matches!(cli.status.code(), Some(0 | 1)),
+        "{}",
+        text(&cli.stderr)
+    );
+    let cli: Value = serde_json::from_slice(&cli.stdout).unwrap();
+    let a = http(
+        &server.addr,
+        "POST",
+        "/v1/plan",
+        Some(&json!({"instance": "0005", "model": "sim"})),
+    )
+    .unwrap();
+    assert_eq!(a.status, 200, "{}", a.body);
+    assert_eq!(timeless(a.json()), timeless(cli.clone()));
+
+    // The same hand-over as steps and an image, with options.
+    let h = http(
+        &server.addr,
+        "GET",
+        "/v1/instances/0005?completion=50",
+        None,
+    )
+    .unwrap()
+    .json();
+    let steps: Vec<String> = h["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap().to_string())
+        .collect();
+    let actions = tmp.path().join("a.txt");
+    std::fs::write(&actions, steps.join("\n") + "\n").unwrap();
+    let image = tmp.path().join("i.png");
+    use base64::Engine as _;
+    let png = base64::engine::general_purpose::STANDARD
+        .decode(h["image_png_base64"].as_str().unwrap())
+        .unwrap();
+    std::fs::write(&image, png).unwrap();
+    let cli = step(&[
+        "plan",
+        "--actions",
+        actions.to_str().unwrap(),
+        "--image",
+        image.to_str().unwrap(),
+        "--scenes",
+        d,
+        "--examples",
+        d,
+        "--model",
+        "sim",
+        "--rollouts",
+        "2",
+        "--propagation",
+        "rule-guided",
+        "--seed",
+        "4",
+        "--json",
+    ]);
+    assert!(
+        matches!(cli.status.code(), Some(0 | 1)),
+        "{}",
+        text(&cli.stderr)
+    );
+    let cli: Value = serde_json::from_slice(&cli.stdout).unwrap();
+    let body = json!({
+        "steps": steps, "image_png_base64": h["image_png_base64"], "model": "sim",
+        "rollouts": 2, "propagation": "rule-guided", "seed": 4,
+    });
+    let a = http(&server.addr, "POST", "/v1/plan", Some(&body)).unwrap();
+    assert_eq!(a.status, 200, "{}", a.body);
+    assert_eq!(timeless(a.json()), timeless(cli));
+
+    // The README's curl example: its JSON body is accepted as it stands.
+    let readme =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../README.md"))
+            .unwrap();
+    let curl = readme
+        .lines()
+        .skip_while(|l| !l.starts_with("curl") || !l.contains("/v1/plan"))
+        .take_while(|l| !l.starts_with("```"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let body = curl
+        .split("-d '")
+        .nth(1)
+        .and_then(|r| r.split('\'').next())
+        .unwrap_or_else(|| panic!("no curl -d '…' body in the README: {curl}"));
+    let body: Value = serde_json::from_str(body).unwrap();
+    let a = http(&server.addr, "POST", "/v1/plan", Some(&body)).unwrap();
+    assert_eq!(a.status, 200, "{}", a.body);
+    assert!(!a.json()["result"]["steps"].as_array().unwrap().is_empty());
+}
+
+#[test]
+fn sigterm_lets_the_plan_in_flight_finish_and_refuses_new_ones() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("ds");
+    dataset(&ds);
+    // Behind the latency model a plan takes seconds: long enough to be caught in flight.
+    let mut server = Server::start(&ds, &["--sim-latency", "0.5", "--grace", "60"]);
+    let addr = server.addr.clone();
+    let in_flight = std::thread::spawn(move || {
+        http(
+            &addr,
+            "POST",
+            "/v1/plan",
+            Some(&json!({"instance": "0005"})),
+        )
+        .unwrap()
+    });
+    let started = Instant::now();
+    loop {
+        let h = http(&server.addr, "GET", "/healthz", None).unwrap().json();
+        if h["plans_in_flight"] == 1 {
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the plan never started"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let pid = server.child.id().to_string();
+    let killed = Command::new("sh")
+        .args(["-c", &format!("kill -TERM {pid}")])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    // New plans are refused: the connection (the listener is closed) or a 503.
+    let t = Instant::now();
+    let refused = loop {
+        match http(
+            &server.addr,
+            "POST",
+            "/v1/plan",
+            Some(&json!({"instance": "0005"})),
+        ) {
+            Err(_) => break true,
+            Ok(a) if a.status == 503 => break true,
+            Ok(_) if t.elapsed() > Duration::from_secs(5) => break false,
+            Ok(_) => std::thread::sleep(Duration::from_millis(20)),
+        }
+    };
+    assert!(refused, "a new plan was accepted after SIGTERM");
+    let a = in_flight.join().unwrap();
+    assert_eq!(a.status, 200, "{}\n{}", a.head, a.body);
+    assert!(!a.json()["result"]["steps"].as_array().unwrap().is_empty());
+    let status = server.child.wait().unwrap();
+    assert_eq!(status.code(), Some(0));
+    let mut err = String::new();
+    server
+        .child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert!(
+        err.contains("no new plans") && err.contains("stopped"),
+        "{err}"
+    );
+}
+
+#[test]
+fn binding_beyond_loopback_needs_a_token_and_bad_flags_are_exit_2() {
+    let out = step(&["serve", "--model", "sim", "--addr", "0.0.0.0:0"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = text(&out.stderr);
+    assert!(err.contains("--token") && err.lines().count() == 1, "{err}");
+    let out = step(&["serve", "--model", "gpt-9"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("unknown model `gpt-9`"));
+    let out = step(&["serve", "--timeout", "0"]);
+    assert_eq!(out.status.code(), Some(2));
+}
