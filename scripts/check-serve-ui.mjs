@@ -1,40 +1,68 @@
 // Drives the operator page of `step serve` in headless Chromium over the DevTools
-// protocol (no npm package: Node's own WebSocket and fetch), as a person would: pick a
+// protocol (no npm package: the browser's debugging pipe), as a person would: pick a
 // dataset instance, Run, watch the stages stream in; then choose a PNG file, edit the
 // steps, switch to the baseline, Run again. Checks what is on the screen.
 // Usage: node check-serve-ui.mjs SERVER_URL IMAGE_PNG [SCREENSHOT_PNG]
-// (the browser is $CHROMIUM, its DevTools endpoint $CDP_WS, see check-serve-ui.sh)
+// (the browser is $CHROMIUM with a fresh profile in $PROFILE_DIR; see check-serve-ui.sh)
 import { writeFileSync } from "node:fs";
+import { spawn } from "node:child_process";
 
 const [serverUrl, imagePath, shot] = process.argv.slice(2);
-const cdpHttp = process.env.CDP_HTTP;
-const fail = (msg) => { console.error("check-serve-ui: " + msg); process.exit(1); };
+const fail = (msg) => {
+  console.error("check-serve-ui: " + msg);
+  try { browser.kill(); } catch (e) { /* already gone */ }
+  process.exit(1);
+};
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 const deadline = Date.now() + 120_000;
 
-const targets = await (await fetch(cdpHttp + "/json/list")).json();
-const page = targets.find((t) => t.type === "page");
-if (!page) fail("no page target in the browser");
-const ws = new WebSocket(page.webSocketDebuggerUrl);
-await new Promise((res, rej) => { ws.onopen = res; ws.onerror = () => rej(new Error("cannot connect to the browser")); });
+// The browser, driven over --remote-debugging-pipe: commands on its fd 3, answers and
+// events on its fd 4, each a JSON message ended by NUL. Any Node since 12 can do this.
+const browser = spawn(process.env.CHROMIUM, [
+  "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+  "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic",
+  "--user-data-dir=" + process.env.PROFILE_DIR, "--remote-debugging-pipe", "about:blank",
+], { stdio: ["ignore", "ignore", "pipe", "pipe", "pipe"] });
+let browserLog = "";
+browser.stdio[2].on("data", (d) => { browserLog += d; });
+browser.on("exit", (code) => { if (!finished) fail("the browser exited (" + code + "): " + browserLog.slice(-2000)); });
+let finished = false;
 let nextId = 1;
+let sessionId;
 const pending = new Map();
 const consoleErrors = [];
-ws.onmessage = (m) => {
-  const msg = JSON.parse(m.data);
-  if (msg.id && pending.has(msg.id)) {
-    const { res, rej } = pending.get(msg.id);
-    pending.delete(msg.id);
-    if (msg.error) rej(new Error(msg.error.message)); else res(msg.result);
-  } else if (msg.method === "Runtime.exceptionThrown") {
-    consoleErrors.push(msg.params.exceptionDetails.text + " " + (msg.params.exceptionDetails.exception?.description || ""));
+let inbox = "";
+browser.stdio[4].on("data", (chunk) => {
+  inbox += chunk.toString("utf8");
+  let i;
+  while ((i = inbox.indexOf("\0")) >= 0) {
+    const msg = JSON.parse(inbox.slice(0, i));
+    inbox = inbox.slice(i + 1);
+    if (msg.id && pending.has(msg.id)) {
+      const { res, rej } = pending.get(msg.id);
+      pending.delete(msg.id);
+      if (msg.error) rej(new Error(msg.error.message)); else res(msg.result);
+    } else if (msg.method === "Runtime.exceptionThrown") {
+      consoleErrors.push(msg.params.exceptionDetails.text + " " + (msg.params.exceptionDetails.exception?.description || ""));
+    }
   }
-};
-const send = (method, params = {}) => new Promise((res, rej) => {
+});
+const sendTo = (session, method, params = {}) => new Promise((res, rej) => {
   const id = nextId++;
   pending.set(id, { res, rej });
-  ws.send(JSON.stringify({ id, method, params }));
+  const msg = { id, method, params };
+  if (session) msg.sessionId = session;
+  browser.stdio[3].write(JSON.stringify(msg) + "\0");
 });
+const send = (method, params = {}) => sendTo(sessionId, method, params);
+let page;
+while (!page && Date.now() < deadline) {
+  const { targetInfos } = await sendTo(undefined, "Target.getTargets");
+  page = targetInfos.find((t) => t.type === "page");
+  if (!page) await sleep(50);
+}
+if (!page) fail("no page target in the browser");
+({ sessionId } = await sendTo(undefined, "Target.attachToTarget", { targetId: page.targetId, flatten: true }));
 const evaluate = async (expr) => {
   const r = await send("Runtime.evaluate", { expression: expr, returnByValue: true, awaitPromise: true });
   if (r.exceptionDetails) throw new Error(expr + ": " + r.exceptionDetails.text);
@@ -164,5 +192,6 @@ if (!r2.rows) fail("run 2: the baseline put no steps on screen");
 if (r2.stages.some((s) => s.includes("state estimated"))) fail("run 2: the baseline estimated a state: " + r2.stages);
 if (consoleErrors.length) fail("script errors on the page: " + consoleErrors.join("; "));
 console.log(`operator page works: run 1 (${instance}, step): ${r1.rows.length} steps, ${withParams} with assistance parameters, estimated state ${estimated === "rendered" ? "rendered" : "not drawable (named)"}, ${board.filter((b) => b === "1").length}/${board.length} storyboard states drawn, first step at ${r1.firstStepAt.toFixed(0)} ms before done at ${r1.doneAt.toFixed(0)} ms, ${stagesWhileRunning} stages on screen while running; run 2 (chosen image, edited steps, baseline): ${r2.rows} steps`);
-ws.close();
+finished = true;
+browser.kill();
 process.exit(0);

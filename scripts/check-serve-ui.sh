@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The operator page of `step serve` in a real browser: starts `step serve --model sim
 # --scenes DS` on a free loopback port (sim behind the latency model, so the stream can be
-# watched), starts headless Chromium with a fresh profile, and drives the page over the
-# DevTools protocol with scripts/check-serve-ui.mjs (Node's own WebSocket, no npm
-# package): a hand-over through the UI, its streamed updates and the result on screen.
+# watched), and scripts/check-serve-ui.mjs starts headless Chromium with a fresh profile
+# and drives the page over the DevTools protocol on the browser's debugging pipe (plain
+# Node, no npm package): a hand-over through the UI, its streamed updates and the result
+# on screen.
 # Usage: scripts/check-serve-ui.sh STEP_BINARY DATASET_DIR [SCREENSHOT.png]
 set -euo pipefail
 step=${1:?usage: $0 STEP_BINARY DATASET_DIR [SCREENSHOT.png]}
@@ -15,9 +16,7 @@ browser=$(command -v chromium || command -v chromium-browser || true)
 command -v node >/dev/null || { echo "node is not installed (apt-get install nodejs)" >&2; exit 2; }
 work=$(mktemp -d)
 server_pid=""
-browser_pid=""
 cleanup() {
-  [ -n "$browser_pid" ] && kill "$browser_pid" 2>/dev/null || true
   [ -n "$server_pid" ] && kill "$server_pid" 2>/dev/null || true
   wait 2>/dev/null || true
   rm -rf "$work"
@@ -35,24 +34,7 @@ for _ in $(seq 1 300); do
 done
 [ -n "$url" ] || { echo "step serve did not start" >&2; exit 1; }
 
-"$browser" --headless --no-sandbox --disable-gpu --disable-background-networking \
-  --disable-component-update --disable-sync --no-first-run --disable-quic \
-  --user-data-dir="$work/profile" --remote-debugging-address=127.0.0.1 \
-  --remote-debugging-port=0 about:blank 2> "$work/browser.err" &
-browser_pid=$!
-for _ in $(seq 1 300); do
-  ws=$(grep -o 'ws://127\.0\.0\.1:[0-9]*/' "$work/browser.err" | head -n 1 || true)
-  [ -n "$ws" ] && break
-  kill -0 "$browser_pid" 2>/dev/null || { cat "$work/browser.err" >&2; exit 1; }
-  sleep 0.1
-done
-[ -n "$ws" ] || { echo "chromium did not open its DevTools port" >&2; exit 1; }
-cdp_http=${ws/ws:/http:}
-cdp_http=${cdp_http%/}
-
 image=$(find "$ds/images" -name '2.png' | sort | head -n 1)
 [ -n "$image" ] || { echo "no images in $ds" >&2; exit 2; }
-# Node 22 has WebSocket built in; Node 20 behind a flag.
-flag=""
-node -e 'process.exit(typeof WebSocket === "function" ? 0 : 1)' || flag=--experimental-websocket
-CDP_HTTP="$cdp_http" node $flag --no-warnings "$here/check-serve-ui.mjs" "$url/" "$image" $shot
+mkdir "$work/profile"
+CHROMIUM="$browser" PROFILE_DIR="$work/profile" node "$here/check-serve-ui.mjs" "$url/" "$image" $shot
