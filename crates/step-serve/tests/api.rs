@@ -393,7 +393,12 @@ async fn tasks_schema_render_instances_and_the_page() {
     bad["block 1"]["location"] = json!("table");
     let a = post_json(&app, "/v1/render", &json!({"state": bad})).await;
     assert_eq!(a.status, StatusCode::BAD_REQUEST);
-    assert!(a.text().contains("specific_location is NA unless on a block"), "{}", a.text());
+    assert!(
+        a.text()
+            .contains("specific_location is NA unless on a block"),
+        "{}",
+        a.text()
+    );
     // Instances carry no task: that is the scorer's.
     let list = get(&app, "/v1/instances").await.json();
     assert!(list[0].get("task").is_none());
