@@ -40,6 +40,7 @@ mod api;
 pub mod bench;
 mod error;
 pub mod metrics;
+mod multipart;
 pub mod openapi;
 mod plan;
 

@@ -79,7 +79,10 @@ pub fn document() -> Value {
             "413",
             "the body, the image or the step list is over its cap",
         ),
-        ("415", "the body is not application/json"),
+        (
+            "415",
+            "the body is neither application/json nor multipart/form-data",
+        ),
         (
             "503",
             "busy (the concurrent-plan limit) or shutting down; see Retry-After",
@@ -98,7 +101,12 @@ pub fn document() -> Value {
         }),
         plan_errors,
     );
-    let mut doc = json!(null);
+    let multipart = json!({"schema": {"type": "object", "description": "the fields of PlanRequest as text parts; the image as a file part `image`, the steps as text (one per line)", "properties": {
+        "image": {"type": "string", "contentMediaType": "image/png"},
+        "steps": {"type": "string"}, "instance": {"type": "string"}, "completion": {"type": "integer"},
+        "method": {"type": "string"}, "model": {"type": "string"}, "rollouts": {"type": "integer"},
+        "schedule": {"type": "string"}, "propagation": {"type": "string"}, "state_text": {"type": "string"}, "seed": {"type": "integer"}
+    }}});
     if let Some(o) = plan_responses.as_object_mut() {
         o.insert(
             "503".into(),
@@ -109,7 +117,7 @@ pub fn document() -> Value {
             }),
         );
     }
-    doc = json!({
+    let mut doc = json!({
         "openapi": "3.1.0",
         "info": {
             "title": "STEP service",
@@ -164,7 +172,10 @@ pub fn document() -> Value {
                 "post": {
                     "operationId": "plan", "summary": "Plan one hand-over",
                     "parameters": [{"name": "stream", "in": "query", "required": false, "schema": {"type": "boolean", "default": false}, "description": "server-sent events as the plan forms"}],
-                    "requestBody": {"required": true, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/PlanRequest"}}}},
+                    "requestBody": {"required": true, "content": {
+                        "application/json": {"schema": {"$ref": "#/components/schemas/PlanRequest"}},
+                        "multipart/form-data": multipart
+                    }},
                     "responses": plan_responses
                 },
                 "options": {

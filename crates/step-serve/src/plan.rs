@@ -1,4 +1,6 @@
 //! `POST /v1/plan`: one hand-over, planned; the whole result, or its events as they come.
+//! The body is JSON ([`PlanRequest`]) or `multipart/form-data` with the same fields and the
+//! image as a file part named `image` (`crate::multipart`).
 
 use std::convert::Infallible;
 use std::sync::Arc;
@@ -455,22 +457,25 @@ async fn plan_inner(
             refuse("bad_request", ApiError::bad_request(e.body_text()))
         }
     })?;
-    let json_type = headers
+    let content_type = headers
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
-        .is_none_or(|v| v.trim_start().starts_with("application/json"));
-    if !json_type {
+        .unwrap_or("application/json");
+    let req: PlanRequest = if let Some(b) = crate::multipart::boundary(content_type) {
+        crate::multipart::plan_request(&body, &b).map_err(|e| refuse("bad_request", e))?
+    } else if content_type.trim_start().starts_with("application/json") {
+        serde_json::from_slice(&body)
+            .map_err(|e| refuse("bad_request", ApiError::bad_request(format!("body: {e}"))))?
+    } else {
         return Err(refuse(
             "bad_request",
             ApiError::new(
                 StatusCode::UNSUPPORTED_MEDIA_TYPE,
                 "unsupported_media_type",
-                "send the hand-over as application/json",
+                "send the hand-over as application/json or multipart/form-data",
             ),
         ));
-    }
-    let req: PlanRequest = serde_json::from_slice(&body)
-        .map_err(|e| refuse("bad_request", ApiError::bad_request(format!("body: {e}"))))?;
+    };
     let job = state.job(&req).map_err(|e| {
         let reason = if e.status == StatusCode::PAYLOAD_TOO_LARGE {
             "too_large"

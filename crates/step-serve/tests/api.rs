@@ -59,6 +59,47 @@ async fn a_plan_answers_the_json_of_step_plan_and_the_stream_ends_with_the_same(
 }
 
 #[tokio::test]
+async fn a_multipart_upload_plans_like_the_json_body() {
+    use base64::Engine as _;
+    let dir = tempfile::tempdir().unwrap();
+    let (app, _) = app_of(config(dir.path()));
+    let id = first_instance(&app).await;
+    let mut body = hand_over_body(&app, &id).await;
+    body["rollouts"] = json!(2);
+    let json_plan = post_json(&app, "/v1/plan", &body).await.json();
+    let png = base64::engine::general_purpose::STANDARD
+        .decode(body["image_png_base64"].as_str().unwrap())
+        .unwrap();
+    let steps: Vec<&str> = body["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap())
+        .collect();
+    let b = "step-boundary-1234";
+    let mut mp = Vec::new();
+    mp.extend(format!("--{b}\r\nContent-Disposition: form-data; name=\"steps\"; filename=\"a.txt\"\r\n\r\n{}\n\r\n", steps.join("\n")).bytes());
+    mp.extend(format!("--{b}\r\nContent-Disposition: form-data; name=\"image\"; filename=\"i.png\"\r\nContent-Type: image/png\r\n\r\n").bytes());
+    mp.extend(&png);
+    mp.extend(
+        format!(
+            "\r\n--{b}\r\nContent-Disposition: form-data; name=\"rollouts\"\r\n\r\n2\r\n--{b}--\r\n"
+        )
+        .bytes(),
+    );
+    let a = send(
+        &app,
+        Request::post("/v1/plan")
+            .header("content-type", format!("multipart/form-data; boundary={b}"))
+            .body(Body::from(mp))
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(a.status, StatusCode::OK, "{}", a.text());
+    assert_eq!(timeless(a.json()), timeless(json_plan));
+}
+
+#[tokio::test]
 async fn every_method_of_the_planner_is_offered_and_planned() {
     let dir = tempfile::tempdir().unwrap();
     let (app, _) = app_of(config(dir.path()));
