@@ -47,6 +47,7 @@ use step_world::{State, StepAction, Task, TaskSet, outcomes};
 
 use crate::config::{PipelineConfig, Propagation, Schedule, StateEstimation, StateText};
 use crate::error::PlannerError;
+use crate::events::{PlanEvent, PlanEvents};
 use crate::input::{ExamplePool, HandOver};
 use crate::prompts::Prompts;
 use crate::result::{FailureKind, PlanResult, RolloutTrace, StageFailure, Verification};
@@ -62,6 +63,7 @@ pub struct Pipeline {
     pool: Arc<ExamplePool>,
     config: PipelineConfig,
     label: String,
+    events: Option<PlanEvents>,
 }
 
 impl Pipeline {
@@ -81,7 +83,51 @@ impl Pipeline {
             pool,
             config,
             label,
+            events: None,
         }
+    }
+
+    /// The same pipeline, reporting its progress to `events` (it changes no query and
+    /// no result; see [`crate::events`]).
+    pub fn with_events(mut self, events: PlanEvents) -> Self {
+        self.events = Some(events);
+        self
+    }
+
+    fn emit(&self, event: impl FnOnce() -> PlanEvent) {
+        if let Some(sink) = &self.events {
+            sink.emit(event());
+        }
+    }
+
+    /// Task estimation, reported when it is done.
+    async fn estimate_task_reported(
+        &self,
+        h: &HandOver,
+    ) -> Result<(Option<&Task>, Vec<StageFailure>), PlannerError> {
+        let out = self.estimate_task(h).await;
+        if let Ok((task, failures)) = &out {
+            self.emit(|| PlanEvent::TaskEstimated {
+                task: task.map(|t| t.name.clone()),
+                failures: failures.clone(),
+            });
+        }
+        out
+    }
+
+    /// State estimation, reported when it is done.
+    async fn estimate_state_reported(
+        &self,
+        h: &HandOver,
+    ) -> Result<(Option<State>, Vec<StageFailure>), PlannerError> {
+        let out = self.estimate_state(h).await;
+        if let Ok((state, failures)) = &out {
+            self.emit(|| PlanEvent::StateEstimated {
+                state: *state,
+                failures: failures.clone(),
+            });
+        }
+        out
     }
 
     /// Who made the figures, as results and reports name it (default: the model id).
@@ -105,6 +151,39 @@ impl Pipeline {
     /// Who made the figures (see [`Self::with_label`]).
     pub fn label(&self) -> String {
         self.label.clone()
+    }
+
+    /// Reports the steps of the rollout in `trace` that are final, beyond the first
+    /// `reported`, as [`PlanEvent::Step`]s numbered from `base` (the plan's steps before
+    /// this rollout). A propagated step is final as soon as it lies before the first
+    /// minimum of `d_T` seen so far: a later state can only move the first minimum
+    /// further on, never back, so truncation keeps it whatever comes next. The steps up
+    /// to the first state that gets closer to the goal than every state before it are
+    /// thus reported while the rest of the rollout is still being propagated.
+    fn report_final(&self, task: &Task, trace: &RolloutTrace, reported: &mut usize, base: usize) {
+        if self.events.is_none() {
+            return;
+        }
+        let now = keep_until_first_min(&trace.d_t);
+        for i in *reported..now {
+            let (Some(step), Some(before), Some(after)) = (
+                trace.predicted.get(i),
+                trace.states.get(i),
+                trace.states.get(i + 1),
+            ) else {
+                break;
+            };
+            let params = params_between(before, step, after);
+            self.emit(|| PlanEvent::Step {
+                index: base + i,
+                step: *step,
+                params,
+                flagged: params.is_none(),
+                state: Some(*after),
+                d_t: Some(task.distance(after)),
+            });
+            *reported = i + 1;
+        }
     }
 
     /// Every option that changes the outputs of `method`.
@@ -266,19 +345,22 @@ impl Pipeline {
         let mut out = self.empty_result(if verify { "step-verified" } else { "step" });
         let (task, state, first) = match self.config.schedule {
             Schedule::Sequential => {
-                let task = self.estimate_task(h).await;
-                let state = self.estimate_state(h).await;
+                let task = self.estimate_task_reported(h).await;
+                let state = self.estimate_state_reported(h).await;
                 (task, state, None)
             }
             schedule if !schedule.early_prediction() => {
-                let (task, state) = tokio::join!(self.estimate_task(h), self.estimate_state(h));
+                let (task, state) = tokio::join!(
+                    self.estimate_task_reported(h),
+                    self.estimate_state_reported(h)
+                );
                 (task, state, None)
             }
             _ => {
                 // The first action prediction depends on the task and the hand-over
                 // only, so it runs while the state is still being estimated.
                 let task_then_actions = async {
-                    let task = self.estimate_task(h).await;
+                    let task = self.estimate_task_reported(h).await;
                     let first = match &task {
                         Ok((Some(t), _)) if self.config.max_rollouts > 0 => {
                             Some(self.predict_actions(t, &h.actions, None).await)
@@ -288,7 +370,7 @@ impl Pipeline {
                     (task, first)
                 };
                 let ((task, first), state) =
-                    tokio::join!(task_then_actions, self.estimate_state(h));
+                    tokio::join!(task_then_actions, self.estimate_state_reported(h));
                 (task, state, first)
             }
         };
@@ -314,12 +396,22 @@ impl Pipeline {
     pub async fn run_baseline(&self, h: &HandOver) -> Result<PlanResult, PlannerError> {
         check_png(&h.image_png)?;
         let mut out = self.empty_result("baseline");
-        let (task, mut f) = self.estimate_task(h).await?;
+        let (task, mut f) = self.estimate_task_reported(h).await?;
         out.failures.append(&mut f);
         let Some(task) = task else { return Ok(out) };
         out.task = Some(task.name.clone());
         match self.predict_actions(task, &h.actions, None).await? {
             Ok(steps) => {
+                for (index, step) in steps.iter().enumerate() {
+                    self.emit(|| PlanEvent::Step {
+                        index,
+                        step: *step,
+                        params: None,
+                        flagged: false,
+                        state: None,
+                        d_t: None,
+                    });
+                }
                 out.params = vec![None; steps.len()];
                 out.steps = steps;
             }
@@ -387,6 +479,8 @@ impl Pipeline {
             let mut failed = false;
             // `step-verified`: whether this rollout's one corrective re-ask is spent.
             let mut corrected = false;
+            // Steps of this rollout already reported final (see `report_final`).
+            let mut reported = 0;
             if self.config.schedule.speculative() && rollout + 1 < self.config.max_rollouts {
                 self.speculate_next_rollout(task, &history, current, &predicted, &mut prefetch);
             }
@@ -452,6 +546,9 @@ impl Pipeline {
                         }
                     }
                 }
+                // Reported only once verification has settled the batch: a corrected
+                // remainder replaces steps that a first batch had propagated.
+                self.report_final(task, &trace, &mut reported, out.steps.len());
             }
             // Batched: nothing left to propagate one by one.
             let batched = self.config.propagation == Propagation::Batched;
@@ -518,6 +615,7 @@ impl Pipeline {
                         trace.d_t.push(task.distance(&p.state));
                         trace.states.push(p.state);
                         prop_history.push(action);
+                        self.report_final(task, &trace, &mut reported, out.steps.len());
                     }
                     Err(fail) => {
                         out.failures.push(fail);
@@ -531,6 +629,7 @@ impl Pipeline {
             // further rollout is attempted.
             let kept = keep_until_first_min(&trace.d_t);
             trace.kept = kept;
+            self.report_final(task, &trace, &mut reported, out.steps.len());
             for i in 0..kept {
                 let (Some(step), Some(before), Some(after)) = (
                     predicted.get(i),
@@ -550,6 +649,10 @@ impl Pipeline {
             }
             history.extend(predicted.iter().take(kept).copied());
             current = trace.states.get(kept).copied().unwrap_or(current);
+            self.emit(|| PlanEvent::Rollout {
+                index: out.rollouts.len(),
+                trace: trace.clone(),
+            });
             out.rollouts.push(trace);
             // A rollout that keeps nothing would repeat with identical inputs.
             if kept == 0 || failed {
