@@ -95,7 +95,7 @@ pub fn run(cmd: &DatasetCmd) -> anyhow::Result<i32> {
             Ok(0)
         }
         DatasetCmd::Check { dir } => {
-            let report = check(dir).with_context(|| format!("checking {}", dir.display()))?;
+            let report = check(dir)?;
             let mut text = String::new();
             for p in &report.problems {
                 writeln!(text, "{p}")?;
@@ -113,7 +113,7 @@ pub fn run(cmd: &DatasetCmd) -> anyhow::Result<i32> {
             Ok(if report.ok() { 0 } else { 1 })
         }
         DatasetCmd::Stats { dir, json } => {
-            let ds = Dataset::load(dir).with_context(|| format!("loading {}", dir.display()))?;
+            let ds = Dataset::load(dir)?;
             let stats = Stats::of(&ds);
             let text = if *json {
                 serde_json::to_string_pretty(&stats)? + "\n"

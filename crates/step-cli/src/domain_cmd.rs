@@ -92,8 +92,7 @@ pub struct SolveArgs {
 }
 
 fn read_state(path: &Path) -> Result<State> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = step_io::read_text(path, step_io::Kind::State)?;
     let s = State::from_json(&text).with_context(|| format!("{}", path.display()))?;
     s.validate()
         .with_context(|| format!("{}", path.display()))?;
@@ -170,8 +169,7 @@ fn distances(tasks: &TaskSet, s: &State) -> String {
 
 fn check(tasks: &TaskSet, args: &CheckArgs) -> Result<i32> {
     let mut state = read_state(&args.state)?;
-    let text = std::fs::read_to_string(&args.actions)
-        .with_context(|| format!("cannot read {}", args.actions.display()))?;
+    let text = step_io::read_text(&args.actions, step_io::Kind::Actions)?;
     let steps =
         StepAction::parse_lines(&text).with_context(|| format!("{}", args.actions.display()))?;
     let target = args.task.as_deref().map(|n| tasks.get(n)).transpose()?;

@@ -115,10 +115,10 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => ExitCode::from(u8::try_from(code).unwrap_or(1)),
         Err(e) => {
-            eprintln!(
-                "error: {}",
-                step_world::text::echo_message(&format!("{e:#}"))
-            );
+            // One line, each cause once (an error type that also prints its source
+            // would otherwise show it twice).
+            let message = step_world::text::cause_chain(e.as_ref());
+            eprintln!("error: {}", step_world::text::echo_message(&message));
             ExitCode::from(2)
         }
     }

@@ -220,7 +220,8 @@ struct Truth {
 type Loaded = (HandOver, Option<Truth>, Arc<ExamplePool>);
 
 fn load_dataset(dir: &Path) -> Result<Dataset> {
-    Dataset::load(dir).with_context(|| format!("{}", dir.display()))
+    // The dataset's errors name their file (`DIR/instances.jsonl:3: ...`).
+    Ok(Dataset::load(dir)?)
 }
 
 /// The simulated model's scene index: the images of `--scenes`, else of `--dataset`.
@@ -258,10 +259,11 @@ fn load_hand_over(args: &PlanArgs) -> Result<Loaded> {
     let (Some(actions), Some(image)) = (&args.actions, &args.image) else {
         bail!("give a hand-over: --actions A.txt --image I.png, or --dataset DIR --instance ID");
     };
-    let text = std::fs::read_to_string(actions)
-        .with_context(|| format!("cannot read {}", actions.display()))?;
+    let text = step_io::read_text(actions, step_io::Kind::Actions)?;
     let steps = StepAction::parse_lines(&text).with_context(|| format!("{}", actions.display()))?;
-    let png = std::fs::read(image).with_context(|| format!("cannot read {}", image.display()))?;
+    // Decoded whole here, so a truncated or oversized image fails naming its file before
+    // any model is set up or called.
+    let png = step_io::read_png(image, None)?.bytes;
     let pool = match &args.examples {
         Some(e) => pool_from(e)?,
         None => ExamplePool::new(Vec::new()),

@@ -28,15 +28,19 @@ pub struct RenderArgs {
 /// naming the file and what is wrong with it.
 pub fn run(args: &RenderArgs) -> anyhow::Result<i32> {
     let path = args.state.display();
-    let text = std::fs::read_to_string(&args.state)
-        .map_err(|e| anyhow!("cannot read state file {path}: {e}"))?;
+    let text = step_io::read_text(&args.state, step_io::Kind::State)
+        .map_err(|e| anyhow!("cannot read state file {e}"))?;
     let state = State::from_json(&text).map_err(|e| anyhow!("{path}: {e}"))?;
     state.validate().map_err(|e| anyhow!("{path}: {e}"))?;
     let opts = RenderOptions {
         width: args.width,
         height: args.height,
     };
-    let png = render_state_png(&state, &opts).map_err(|e| anyhow!("{path}: {e}"))?;
+    // A bad size is the flags' fault, not the state file's: name what is wrong.
+    let png = render_state_png(&state, &opts).map_err(|e| match e {
+        step_sim::render::RenderError::BadSize { .. } => anyhow!("--width/--height: {e}"),
+        e => anyhow!("{path}: {e}"),
+    })?;
     std::fs::write(&args.out, png)
         .map_err(|e| anyhow!("cannot write {}: {e}", args.out.display()))?;
     Ok(0)

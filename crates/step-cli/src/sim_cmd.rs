@@ -29,7 +29,7 @@ pub struct SimServeArgs {
 
 /// Serves until Ctrl-C (or SIGTERM); returns the exit code.
 pub fn run_serve(a: &SimServeArgs) -> Result<i32> {
-    let ds = Dataset::load(&a.scenes).with_context(|| format!("{}", a.scenes.display()))?;
+    let ds = Dataset::load(&a.scenes)?;
     let scenes = step_eval::handover::scene_index(&ds)?;
     let images = scenes.len();
     let model = Arc::new(SimModel::new(

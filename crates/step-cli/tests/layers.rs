@@ -1,7 +1,9 @@
-//! The layers' dependencies point one way (STYLE.md): world → sim → llm → planner → eval →
-//! cli. A crate may depend only on the workspace crates listed for it here. `step-pddl`
-//! sits at the world layer beside `step-world` and depends on no workspace crate (its
-//! cross-check uses `step-world` and `step-sim` as dev-dependencies only).
+//! The layers' dependencies point one way (STYLE.md): io → world → sim → llm → planner →
+//! eval → cli. A crate may depend only on the workspace crates listed for it here.
+//! `step-io` (the one way a file is read) is the lowest layer and depends on nothing of
+//! the workspace. `step-pddl` sits at the world layer beside `step-world` and depends on
+//! no workspace crate but `step-io` (its cross-check uses `step-world` and `step-sim` as
+//! dev-dependencies only).
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -9,18 +11,29 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 const ALLOWED: &[(&str, &[&str])] = &[
-    ("step-world", &[]),
-    ("step-pddl", &[]),
-    ("step-sim", &["step-world"]),
-    ("step-llm", &[]),
-    ("step-planner", &["step-world", "step-sim", "step-llm"]),
+    ("step-io", &[]),
+    ("step-world", &["step-io"]),
+    ("step-pddl", &["step-io"]),
+    ("step-sim", &["step-io", "step-world"]),
+    ("step-llm", &["step-io"]),
+    (
+        "step-planner",
+        &["step-io", "step-world", "step-sim", "step-llm"],
+    ),
     (
         "step-eval",
-        &["step-world", "step-sim", "step-llm", "step-planner"],
+        &[
+            "step-io",
+            "step-world",
+            "step-sim",
+            "step-llm",
+            "step-planner",
+        ],
     ),
     (
         "step-cli",
         &[
+            "step-io",
             "step-world",
             "step-sim",
             "step-llm",
@@ -58,4 +71,72 @@ fn layers_depend_only_downwards() {
         seen += 1;
     }
     assert_eq!(seen, ALLOWED.len());
+}
+
+/// Ways of reading a file that bypass `step-io`'s checks (regular file, size cap,
+/// confinement, whole-PNG decode).
+const RAW_READS: &[&str] = &[
+    "fs::read(",
+    "fs::read_to_string(",
+    "File::open(",
+    "read_to_end(",
+    "read_to_string(",
+    "png::Decoder",
+];
+
+/// Reads that stay: `(file, pattern, why)`.
+const ALLOWED_RAW_READS: &[(&str, &str, &str)] = &[(
+    "step-eval/src/lock.rs",
+    "read_to_string(",
+    "the holder's pid, from the handle just locked, checked regular and read through take(64)",
+)];
+
+/// Library and binary code reads files only through `step-io` (tests may read what they
+/// wrote). Code after a file's first `#[cfg(test)]` is test code.
+#[test]
+fn files_are_read_only_through_step_io() {
+    let crates = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut stack = vec![crates.clone()];
+    let mut offenders = Vec::new();
+    let mut scanned = 0;
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let rel = path.strip_prefix(&crates).unwrap().display().to_string();
+            if path.is_dir() {
+                let top = rel.split('/').next().unwrap_or("");
+                let inside_src = rel.split('/').nth(1).is_none_or(|d| d == "src");
+                if top != "step-io" && inside_src && !rel.ends_with("target") {
+                    stack.push(path);
+                }
+                continue;
+            }
+            if path.extension().is_none_or(|e| e != "rs") || !rel.contains("/src/") {
+                continue;
+            }
+            scanned += 1;
+            let text = std::fs::read_to_string(&path).unwrap();
+            let code = text.split("#[cfg(test)]").next().unwrap_or("");
+            for (i, line) in code.lines().enumerate() {
+                let t = line.trim_start();
+                if t.starts_with("//") {
+                    continue;
+                }
+                for p in RAW_READS {
+                    let allowed = ALLOWED_RAW_READS
+                        .iter()
+                        .any(|(f, q, _)| rel.ends_with(f) && q == p);
+                    if t.contains(p) && !allowed {
+                        offenders.push(format!("{rel}:{}: {}", i + 1, t));
+                    }
+                }
+            }
+        }
+    }
+    assert!(scanned > 50, "scanned only {scanned} files");
+    assert!(
+        offenders.is_empty(),
+        "read files through step_io::read_bytes / read_text / read_png:\n{}",
+        offenders.join("\n")
+    );
 }

@@ -4,8 +4,10 @@
 /// variant names what a user needs to act: the file, the instance, the setting.
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
-    /// The dataset could not be read.
-    #[error("dataset: {0}")]
+    /// The dataset could not be read. Transparent: the dataset error names its file, and
+    /// a `dataset: {0}` message with the same error as its source printed it twice in a
+    /// cause chain.
+    #[error(transparent)]
     Dataset(#[from] step_sim::dataset::DatasetError),
     /// A file that cannot be read or written.
     #[error("{file}: {message}")]
@@ -81,12 +83,21 @@ pub enum EvalError {
         /// What happened.
         message: String,
     },
-    /// The model layer (configuration, client, cache).
-    #[error("model: {0}")]
+    /// The model layer (configuration, client, cache). Transparent, like `Dataset`.
+    #[error(transparent)]
     Llm(#[from] step_llm::LlmError),
-    /// The planner could not be built.
-    #[error("planner: {0}")]
+    /// The planner could not be built. Transparent, like `Dataset`.
+    #[error(transparent)]
     Planner(#[from] step_planner::PlannerError),
+}
+
+impl From<step_io::ReadError> for EvalError {
+    fn from(e: step_io::ReadError) -> Self {
+        EvalError::Io {
+            file: e.file,
+            message: e.reason.to_string(),
+        }
+    }
 }
 
 impl EvalError {

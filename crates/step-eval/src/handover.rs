@@ -35,7 +35,9 @@ fn read_image(ds: &Dataset, inst: &Instance, k: usize) -> Result<Vec<u8>, EvalEr
         instance: inst.id.clone(),
         message: format!("no image I_{k}: the dataset has no images (generate it with images)"),
     })?;
-    std::fs::read(&path).map_err(|e| EvalError::io(&path, e))
+    // Read through `step_io` (a regular file inside the dataset, within the image caps)
+    // and decoded whole: a truncated image fails here, naming its file, before any call.
+    Ok(step_io::read_png(&path, Some(&ds.dir))?.bytes)
 }
 
 /// The hand-over of `inst` at `completion_pct` %: `A_1..A_k` and `I_k`, nothing given.
@@ -77,7 +79,9 @@ pub fn give_truth(h: &mut HandOver, inst: &Instance, k: usize, task: bool, state
 
 /// Every image of the dataset, by the hash of its bytes, with the state it shows: what
 /// the simulated model can see. Empty for a dataset without images. An image file that
-/// is missing or unreadable is an error naming it.
+/// is missing or unreadable, outside the dataset, over the image caps or without a PNG
+/// header is an error naming it. Scene images are only hashed, never sent, so they are
+/// not decoded here (the hand-over image the model is sent is, in [`hand_over`]).
 pub fn scene_index(ds: &Dataset) -> Result<SceneIndex, EvalError> {
     let mut index = SceneIndex::new();
     for inst in &ds.instances {
@@ -85,7 +89,11 @@ pub fn scene_index(ds: &Dataset) -> Result<SceneIndex, EvalError> {
             let Some(path) = ds.image_path(inst, i) else {
                 continue;
             };
-            let png = std::fs::read(&path).map_err(|e| EvalError::io(&path, e))?;
+            let png = step_io::read_bytes_in(&ds.dir, &path, step_io::Kind::Image)?;
+            step_io::png_size(&png).map_err(|reason| step_io::ReadError {
+                file: path.display().to_string(),
+                reason,
+            })?;
             index.insert(&png, *state);
         }
     }

@@ -42,11 +42,17 @@ impl RunLock {
             .truncate(false)
             .open(&path)
             .map_err(|e| EvalError::io(&path, e))?;
+        // A FIFO or a device planted as the lock file is refused, not locked or read.
+        let meta = file.metadata().map_err(|e| EvalError::io(&path, e))?;
+        if !meta.is_file() {
+            return Err(EvalError::io(&path, "not a regular file"));
+        }
         match file.try_lock() {
             Ok(()) => {}
             Err(TryLockError::WouldBlock) => {
                 let mut holder = String::new();
-                let _ = file.read_to_string(&mut holder);
+                // A process id is a few digits: read no more than that.
+                let _ = (&mut file).take(64).read_to_string(&mut holder);
                 let holder = holder.trim();
                 return Err(EvalError::RunInUse {
                     run: run_dir.display().to_string(),

@@ -369,8 +369,8 @@ pub fn plan_units(config: &EvalConfig, instances: &[&Instance]) -> Vec<Unit> {
     out
 }
 
-fn file_hash(path: &Path) -> Result<String, EvalError> {
-    let bytes = std::fs::read(path).map_err(|e| EvalError::io(path, e))?;
+fn file_hash(path: &Path, kind: step_io::Kind) -> Result<String, EvalError> {
+    let bytes = step_io::read_bytes(path, kind)?;
     Ok(hex::encode(Sha256::digest(&bytes)))
 }
 
@@ -383,11 +383,17 @@ pub(crate) fn fingerprint(
     let mut f = BTreeMap::from([
         (
             "dataset".into(),
-            json!(file_hash(&ds.join(step_sim::dataset::INSTANCES_FILE))?),
+            json!(file_hash(
+                &ds.join(step_sim::dataset::INSTANCES_FILE),
+                step_io::Kind::DatasetLines
+            )?),
         ),
         (
             "dataset_meta".into(),
-            json!(file_hash(&ds.join(step_sim::dataset::META_FILE))?),
+            json!(file_hash(
+                &ds.join(step_sim::dataset::META_FILE),
+                step_io::Kind::DatasetMeta
+            )?),
         ),
         ("methods".into(), json!(config.methods)),
         ("gt_task".into(), json!(config.gt_task)),
@@ -971,7 +977,30 @@ pub(crate) fn load_units(config: &EvalConfig) -> Result<(Dataset, Vec<Unit>), Ev
         });
     }
     let units = plan_units(config, &instances);
+    check_hand_over_images(&ds, &units)?;
     Ok((ds, units))
+}
+
+/// Every hand-over image the units will send, read and decoded whole once, before a run
+/// writes anything or calls any model: a truncated, corrupt or oversized image is a
+/// bad input naming its file, not a unit failure found after money was spent.
+fn check_hand_over_images(ds: &Dataset, units: &[Unit]) -> Result<(), EvalError> {
+    let mut seen = std::collections::BTreeSet::new();
+    for u in units {
+        let Some(inst) = ds.get(&u.instance) else {
+            continue;
+        };
+        if inst.len() < 2 {
+            continue;
+        }
+        let k = crate::handover::cut(inst.len(), u.completion);
+        if let Some(path) = ds.image_path(inst, k)
+            && seen.insert(path.clone())
+        {
+            step_io::read_png(&path, Some(&ds.dir))?;
+        }
+    }
+    Ok(())
 }
 
 /// The units of `units` the next run will run: those not stored, the pending ones, and

@@ -240,11 +240,24 @@ pub struct ResolvedProfile {
 }
 
 impl StepConfig {
-    /// Parses TOML text; `source` names it in errors.
+    /// Parses TOML text; `source` names it in errors. A leading byte-order mark is
+    /// ignored. TOML's own error is a multi-line snippet; the message is its gist with
+    /// the line and column, so the error stays one line.
     pub fn parse(text: &str, source: &str) -> Result<Self, LlmError> {
-        let mut cfg: StepConfig = toml::from_str(text).map_err(|e| LlmError::Config {
-            path: source.to_owned(),
-            message: e.to_string(),
+        let text = step_io::strip_bom(text);
+        let mut cfg: StepConfig = toml::from_str(text).map_err(|e| {
+            let what = e.message().trim().replace('\n', "; ");
+            let message = match e.span() {
+                Some(span) => {
+                    let (line, column) = step_io::position(text.as_bytes(), span.start);
+                    format!("line {line}, column {column}: {what}")
+                }
+                None => what,
+            };
+            LlmError::Config {
+                path: source.to_owned(),
+                message,
+            }
         })?;
         cfg.source = source.to_owned();
         Ok(cfg)
@@ -252,10 +265,11 @@ impl StepConfig {
 
     /// Reads a file.
     pub fn load(path: &Path) -> Result<Self, LlmError> {
-        let text = std::fs::read_to_string(path).map_err(|e| LlmError::Config {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })?;
+        let text =
+            step_io::read_text(path, step_io::Kind::Config).map_err(|e| LlmError::Config {
+                path: e.file,
+                message: e.reason.to_string(),
+            })?;
         Self::parse(&text, &path.display().to_string())
     }
 

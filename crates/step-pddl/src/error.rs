@@ -71,9 +71,9 @@ pub enum PddlError {
 impl PddlError {
     /// Read a file, naming it in the error.
     pub fn read(path: &std::path::Path) -> Result<String, PddlError> {
-        std::fs::read_to_string(path).map_err(|e| PddlError::Io {
-            file: path.display().to_string(),
-            message: e.to_string(),
+        step_io::read_text(path, step_io::Kind::Pddl).map_err(|e| PddlError::Io {
+            file: e.file,
+            message: e.reason.to_string(),
         })
     }
 }

@@ -97,9 +97,11 @@ pub enum PlannerError {
         /// What is wrong.
         message: String,
     },
-    /// The hand-over image is not a PNG.
-    #[error("the hand-over image is not a PNG ({len} bytes, starting {head})")]
+    /// The hand-over image is not one complete PNG within the image caps.
+    #[error("the hand-over image is refused: {reason} ({len} bytes, starting {head})")]
     BadImage {
+        /// Why (from `step_io::decode_png`: not a PNG, truncated, corrupt, too large).
+        reason: String,
         /// Its length.
         len: usize,
         /// Its first bytes, hex.

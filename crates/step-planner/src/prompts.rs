@@ -103,9 +103,11 @@ impl Prompts {
         let mut sources = Vec::new();
         for name in TEMPLATE_NAMES {
             let path = dir.join(name);
-            let text = std::fs::read_to_string(&path).map_err(|e| PlannerError::Template {
-                name: path.display().to_string(),
-                message: e.to_string(),
+            let text = step_io::read_text(&path, step_io::Kind::Template).map_err(|e| {
+                PlannerError::Template {
+                    name: e.file,
+                    message: e.reason.to_string(),
+                }
             })?;
             sources.push((name.to_string(), text));
         }

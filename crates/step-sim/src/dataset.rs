@@ -101,7 +101,35 @@ pub enum DatasetError {
     },
 }
 
+impl From<step_io::ReadError> for DatasetError {
+    fn from(e: step_io::ReadError) -> Self {
+        DatasetError::Io {
+            file: e.file,
+            message: e.reason.to_string(),
+        }
+    }
+}
+
 impl DatasetError {
+    /// A [`DatasetError::Field`] naming its file by its path in `dir`
+    /// (`runs/ds/instances.jsonl:3: ...`), so the message says which dataset is wrong.
+    pub fn in_dir(self, dir: &Path) -> Self {
+        match self {
+            DatasetError::Field {
+                file,
+                line,
+                field,
+                message,
+            } => DatasetError::Field {
+                file: dir.join(file).display().to_string(),
+                line,
+                field,
+                message,
+            },
+            other => other,
+        }
+    }
+
     pub(crate) fn io(file: &Path, e: impl std::fmt::Display) -> Self {
         DatasetError::Io {
             file: file.display().to_string(),
@@ -303,11 +331,12 @@ impl Dataset {
 
     /// Load `dir` against a task set of your own.
     pub fn load_with_tasks(dir: &Path, tasks: TaskSet) -> Result<Dataset, DatasetError> {
-        let meta = format::read_meta(dir, &tasks)?;
-        let text = format::read_text(&dir.join(INSTANCES_FILE))?;
+        format::dataset_dir(dir)?;
+        let meta = format::read_meta(dir, &tasks).map_err(|e| e.in_dir(dir))?;
+        let text = format::read_text(dir, INSTANCES_FILE, step_io::Kind::DatasetLines)?;
         let mut instances = Vec::new();
         for (line, raw) in format::lines(&text) {
-            instances.push(format::parse_instance(raw, line, &tasks)?);
+            instances.push(format::parse_instance(raw, line, &tasks).map_err(|e| e.in_dir(dir))?);
         }
         format::check_cross(&meta, &instances).map_err(|(line, field, message)| {
             DatasetError::Field {
@@ -316,6 +345,7 @@ impl Dataset {
                 field,
                 message,
             }
+            .in_dir(dir)
         })?;
         Ok(Dataset {
             dir: dir.to_path_buf(),
@@ -349,6 +379,23 @@ impl Dataset {
     pub fn image_path(&self, inst: &Instance, k: usize) -> Option<PathBuf> {
         inst.image(k).map(|p| self.dir.join(p))
     }
+}
+
+/// Parse one line of `instances.jsonl` (`line` is its one-based number, for errors)
+/// against `tasks`, as [`Dataset::load`] does: a line over
+/// [`step_io::DATASET_LINE_CAP`] bytes, or a malformed one, is a
+/// [`DatasetError::Field`] naming the line and the field.
+pub fn parse_instance_line(
+    raw: &str,
+    line: usize,
+    tasks: &TaskSet,
+) -> Result<Instance, DatasetError> {
+    format::parse_instance(raw, line, tasks)
+}
+
+/// Parse the text of `dataset.json` against `tasks`, as [`Dataset::load`] does.
+pub fn parse_meta_text(text: &str, tasks: &TaskSet) -> Result<DatasetMeta, DatasetError> {
+    format::parse_meta(text, tasks)
 }
 
 /// `Tp_k` as recorded: the tasks `S_k` is an intermediate state of

@@ -201,10 +201,11 @@ impl StepAction {
         u32::from(self.left.is_active()) + u32::from(self.right.is_active())
     }
 
-    /// Parse one step per non-empty line; `#` starts a comment line. Errors name the line.
+    /// Parse one step per non-empty line; `#` starts a comment line. A leading
+    /// byte-order mark is ignored. Errors name the line.
     pub fn parse_lines(text: &str) -> Result<Vec<StepAction>, WorldError> {
         let mut out = Vec::new();
-        for (i, line) in text.lines().enumerate() {
+        for (i, line) in step_io::strip_bom(text).lines().enumerate() {
             let t = line.trim();
             if t.is_empty() || t.starts_with('#') {
                 continue;

@@ -468,9 +468,10 @@ impl From<StateRecord> for State {
 }
 
 impl State {
-    /// Parse the JSON form (blocks only; arms implied by the grippers).
+    /// Parse the JSON form (blocks only; arms implied by the grippers). A leading
+    /// byte-order mark is ignored.
     pub fn from_json(text: &str) -> Result<State, WorldError> {
-        serde_json::from_str(text).map_err(|e| WorldError::BadStateJson {
+        serde_json::from_str(step_io::strip_bom(text)).map_err(|e| WorldError::BadStateJson {
             message: e.to_string(),
         })
     }
@@ -502,7 +503,7 @@ impl State {
             message: format!("line {line}: {message}"),
         };
         let mut blocks: [Option<BlockState>; BLOCK_COUNT] = [None; BLOCK_COUNT];
-        for (i, raw) in text.lines().enumerate() {
+        for (i, raw) in step_io::strip_bom(text).lines().enumerate() {
             let line = i + 1;
             let t = raw.trim();
             if t.is_empty() || t.starts_with("```") {

@@ -137,10 +137,12 @@ impl TaskSet {
     /// Load and validate a task file.
     pub fn load(path: &Path) -> Result<TaskSet, WorldError> {
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| WorldError::BadTaskFile {
-            path: shown.clone(),
-            task: "-".into(),
-            reason: e.to_string(),
+        let text = step_io::read_text(path, step_io::Kind::Scenario).map_err(|e| {
+            WorldError::BadTaskFile {
+                path: shown.clone(),
+                task: "-".into(),
+                reason: e.reason.to_string(),
+            }
         })?;
         Self::from_json(&text, &shown)
     }

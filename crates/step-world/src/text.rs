@@ -67,9 +67,62 @@ pub fn echo_message(text: &str) -> Cow<'_, str> {
     ellipsize_middle(text, MESSAGE_CHARS)
 }
 
+/// An error and its causes as one line, `outer: cause: root`, each cause shown once: a
+/// cause whose text its parent's message already contains (a `{0}` or `{source}` in the
+/// parent's format and the same error as its `source()`) is not repeated. Lines of a
+/// multi-line cause are joined with `; `, so the result is always one line.
+pub fn cause_chain(error: &(dyn std::error::Error + 'static)) -> String {
+    let mut out = String::new();
+    let mut next = Some(error);
+    while let Some(e) = next {
+        let text = e.to_string();
+        let text = text.trim();
+        if !text.is_empty() && !out.contains(text) {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(text);
+        }
+        next = e.source();
+    }
+    out.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[derive(Debug, thiserror::Error)]
+    enum Inner {
+        #[error("instances.jsonl:3: field task: unknown task")]
+        Field,
+    }
+
+    #[derive(Debug, thiserror::Error)]
+    enum Outer {
+        #[error("dataset: {0}")]
+        Repeats(#[from] Inner),
+        #[error("while loading")]
+        Adds(#[source] Inner),
+    }
+
+    #[test]
+    fn a_cause_is_shown_once() {
+        let repeated = Outer::Repeats(Inner::Field);
+        assert_eq!(
+            cause_chain(&repeated),
+            "dataset: instances.jsonl:3: field task: unknown task"
+        );
+        let added = Outer::Adds(Inner::Field);
+        assert_eq!(
+            cause_chain(&added),
+            "while loading: instances.jsonl:3: field task: unknown task"
+        );
+    }
 
     #[test]
     fn short_text_is_untouched() {

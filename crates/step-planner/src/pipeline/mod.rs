@@ -412,16 +412,16 @@ pub(super) fn no_ground_truth(stage_name: &str) -> StageFailure {
     }
 }
 
-/// The PNG signature check: an image that is not a PNG is refused before any call.
+/// The image gate: the hand-over image is decoded completely (header caps first) before
+/// any call, so a truncated, corrupt or oversized image is never sent.
 fn check_png(png: &[u8]) -> Result<(), PlannerError> {
-    const SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a];
-    if png.starts_with(&SIGNATURE) {
-        Ok(())
-    } else {
-        Err(PlannerError::BadImage {
+    match step_io::decode_png(png) {
+        Ok(_) => Ok(()),
+        Err(reason) => Err(PlannerError::BadImage {
+            reason: reason.to_string(),
             len: png.len(),
             head: hex::encode(png.get(..8).unwrap_or(png)),
-        })
+        }),
     }
 }
 

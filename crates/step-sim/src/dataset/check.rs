@@ -14,7 +14,7 @@ use std::path::Path;
 use rayon::prelude::*;
 use step_world::{ArmMode, State, TaskSet, apply};
 
-use super::format::{line_id, lines, parse_instance, parse_meta, read_text};
+use super::format::{dataset_dir, line_id, lines, parse_instance, parse_meta, read_text};
 use super::{
     DatasetError, DatasetMeta, INSTANCES_FILE, ImageSize, Instance, META_FILE,
     recorded_possible_tasks,
@@ -90,14 +90,11 @@ pub fn check(dir: &Path) -> Result<CheckReport, DatasetError> {
 
 /// [`check()`] against a task set of your own.
 pub fn check_with_tasks(dir: &Path, tasks: &TaskSet) -> Result<CheckReport, DatasetError> {
-    if !dir.is_dir() {
-        return Err(DatasetError::Io {
-            file: dir.display().to_string(),
-            message: "not a directory".into(),
-        });
-    }
+    dataset_dir(dir)?;
     let mut report = CheckReport::default();
-    let meta = match read_text(&dir.join(META_FILE)).and_then(|t| parse_meta(&t, tasks)) {
+    let meta = match read_text(dir, META_FILE, step_io::Kind::DatasetMeta)
+        .and_then(|t| parse_meta(&t, tasks))
+    {
         Ok(m) => Some(m),
         Err(e) => {
             report
@@ -106,7 +103,7 @@ pub fn check_with_tasks(dir: &Path, tasks: &TaskSet) -> Result<CheckReport, Data
             None
         }
     };
-    let text = match read_text(&dir.join(INSTANCES_FILE)) {
+    let text = match read_text(dir, INSTANCES_FILE, step_io::Kind::DatasetLines) {
         Ok(t) => t,
         Err(e) => {
             report
@@ -314,7 +311,7 @@ fn check_instance(
     let mut images = 0;
     for (k, rel) in inst.images.iter().enumerate() {
         images += 1;
-        if let Err(m) = check_png(&dir.join(rel), image_size) {
+        if let Err(m) = check_png(dir, &dir.join(rel), image_size) {
             out.push(problem(
                 id,
                 Some(k),
@@ -361,15 +358,11 @@ fn describe(b: &step_world::BlockState) -> String {
     )
 }
 
-/// Decode the whole PNG; check its size when one is recorded.
-fn check_png(path: &Path, size: Option<ImageSize>) -> Result<(), String> {
-    let file = std::fs::File::open(path).map_err(|e| e.to_string())?;
-    let decoder = png::Decoder::new(std::io::BufReader::new(file));
-    let mut reader = decoder.read_info().map_err(|e| format!("not a PNG: {e}"))?;
-    let (w, h) = {
-        let info = reader.info();
-        (info.width, info.height)
-    };
+/// Read the PNG through `step_io` (a regular file inside the dataset, within the image
+/// caps) and decode it whole; check its size when one is recorded.
+fn check_png(dir: &Path, path: &Path, size: Option<ImageSize>) -> Result<(), String> {
+    let png = step_io::read_png(path, Some(dir)).map_err(|e| e.reason.to_string())?;
+    let (w, h) = (png.width, png.height);
     if let Some(s) = size
         && (w, h) != (s.width, s.height)
     {
@@ -378,13 +371,6 @@ fn check_png(path: &Path, size: Option<ImageSize>) -> Result<(), String> {
             s.width, s.height
         ));
     }
-    let len = reader
-        .output_buffer_size()
-        .ok_or_else(|| "the image is too large to decode".to_string())?;
-    let mut buf = vec![0u8; len];
-    reader
-        .next_frame(&mut buf)
-        .map_err(|e| format!("corrupt PNG data: {e}"))?;
     Ok(())
 }
 

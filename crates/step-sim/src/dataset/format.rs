@@ -62,8 +62,26 @@ impl<'a> InstanceOut<'a> {
     }
 }
 
-pub(crate) fn read_text(path: &Path) -> Result<String, DatasetError> {
-    std::fs::read_to_string(path).map_err(|e| DatasetError::io(path, e))
+/// A text file of the dataset in `dir`, through `step_io` (a regular file inside `dir`,
+/// at most `kind`'s cap, a BOM dropped, bad UTF-8 named by its line).
+pub(crate) fn read_text(
+    dir: &Path,
+    name: &str,
+    kind: step_io::Kind,
+) -> Result<String, DatasetError> {
+    step_io::read_text_in(dir, &dir.join(name), kind).map_err(DatasetError::from)
+}
+
+/// `dir` is a directory, or the error says what it is.
+pub(crate) fn dataset_dir(dir: &Path) -> Result<(), DatasetError> {
+    match std::fs::metadata(dir) {
+        Ok(m) if m.is_dir() => Ok(()),
+        Ok(_) => Err(DatasetError::io(dir, "not a directory")),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            Err(DatasetError::io(dir, "no such directory"))
+        }
+        Err(e) => Err(DatasetError::io(dir, e)),
+    }
 }
 
 /// Non-empty lines with their one-based numbers.
@@ -83,8 +101,7 @@ fn known_task(tasks: &TaskSet, name: &str) -> Result<String, String> {
 
 /// Read and validate `dataset.json`.
 pub(crate) fn read_meta(dir: &Path, tasks: &TaskSet) -> Result<DatasetMeta, DatasetError> {
-    let path = dir.join(META_FILE);
-    let text = read_text(&path)?;
+    let text = read_text(dir, META_FILE, step_io::Kind::DatasetMeta)?;
     parse_meta(&text, tasks)
 }
 
@@ -234,6 +251,18 @@ pub(crate) fn parse_instance(
     line: usize,
     tasks: &TaskSet,
 ) -> Result<Instance, DatasetError> {
+    if raw.len() > step_io::DATASET_LINE_CAP {
+        return Err(DatasetError::Field {
+            file: INSTANCES_FILE.into(),
+            line,
+            field: "-".into(),
+            message: format!(
+                "the line is {} bytes, over the {} cap of a dataset line",
+                raw.len(),
+                step_io::human_size(step_io::DATASET_LINE_CAP as u64)
+            ),
+        });
+    }
     parse_instance_fields(raw, line, tasks).map_err(|(field, message)| DatasetError::Field {
         file: INSTANCES_FILE.into(),
         line,
