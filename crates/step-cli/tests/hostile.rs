@@ -648,6 +648,7 @@ fn cases(w: &World) -> Vec<Case> {
             ],
             OK,
         )
+        .out(&[&format!("step 1: {}", w.first_step)])
         .never(&[bom]),
         case(
             "actions with a BOM: plan",
@@ -664,7 +665,6 @@ fn cases(w: &World) -> Vec<Case> {
             ],
             RAN,
         )
-        .out(&[w.first_step.as_str()])
         .never(&[bom]),
         case(
             "state with a BOM",
@@ -695,7 +695,7 @@ fn cases(w: &World) -> Vec<Case> {
             ],
             BAD,
         )
-        .err(&["latin1-state.json: line 1: not UTF-8"]),
+        .err(&["latin1-state.json: line 2: not UTF-8 (invalid byte at byte 1 of the line)"]),
         case(
             "dataset line not UTF-8",
             &["dataset", "stats", &f("ds-latin")],
