@@ -58,7 +58,7 @@ fn check_meta(text: &str) -> Result<(), TestCaseError> {
         prop_assert!(m.starts_with("dataset.json:"), "{m}");
         prop_assert!(!m.contains('\n'), "multi-line: {m}");
         if let DatasetError::Field { line, .. } = e {
-            prop_assert!(line >= 1 && line <= text.lines().count().max(1), "{m}");
+            prop_assert!(line >= 1 && line <= text.split('\n').count(), "{m}");
         }
     }
     Ok(())

@@ -55,16 +55,49 @@ pub fn ellipsize_middle(text: &str, max: usize) -> Cow<'_, str> {
     Cow::Owned(format!("{head}{GAP}{tail}"))
 }
 
+/// Characters an echo shows escaped: line breaks and other control characters (they
+/// would split or garble a one-line message) and invisible ones (a byte-order mark, a
+/// zero-width space), which would make a message name a value the reader cannot see.
+fn hidden(c: char) -> bool {
+    c.is_control()
+        || matches!(
+            c,
+            '\u{feff}' | '\u{200b}' | '\u{200c}' | '\u{200d}' | '\u{2028}' | '\u{2029}'
+        )
+}
+
+/// `text` with [`hidden`] characters written as escapes (`\n`, `\u{feff}`).
+pub fn visible(text: &str) -> Cow<'_, str> {
+    if !text.chars().any(hidden) {
+        return Cow::Borrowed(text);
+    }
+    let mut out = String::with_capacity(text.len() + 8);
+    for c in text.chars() {
+        if hidden(c) {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    Cow::Owned(out)
+}
+
 /// One echoed value (a block, an attribute, an action, a task name), at most
-/// [`ECHO_CHARS`] characters.
+/// [`ECHO_CHARS`] characters, on one line with nothing invisible ([`visible`]).
 pub fn echo(text: &str) -> Cow<'_, str> {
-    ellipsize(text, ECHO_CHARS)
+    match visible(text) {
+        Cow::Borrowed(t) => ellipsize(t, ECHO_CHARS),
+        Cow::Owned(t) => Cow::Owned(ellipsize(&t, ECHO_CHARS).into_owned()),
+    }
 }
 
 /// A whole message that may contain echoed input (a parser's), at most [`MESSAGE_CHARS`]
-/// characters.
+/// characters, on one line with nothing invisible.
 pub fn echo_message(text: &str) -> Cow<'_, str> {
-    ellipsize_middle(text, MESSAGE_CHARS)
+    match visible(text) {
+        Cow::Borrowed(t) => ellipsize_middle(t, MESSAGE_CHARS),
+        Cow::Owned(t) => Cow::Owned(ellipsize_middle(&t, MESSAGE_CHARS).into_owned()),
+    }
 }
 
 /// An error and its causes as one line, `outer: cause: root`, each cause shown once: a
@@ -145,6 +178,14 @@ mod tests {
             m.starts_with("head") && m.ends_with("tail") && m.contains(" … "),
             "{m}"
         );
+    }
+
+    #[test]
+    fn echoes_are_one_visible_line() {
+        assert_eq!(echo("json\n{"), "json\\n{");
+        assert_eq!(echo("\u{feff}Left"), "\\u{feff}Left");
+        assert_eq!(echo_message("a\r\nb\tc"), "a\\r\\nb\\tc");
+        assert!(matches!(echo("plain"), Cow::Borrowed("plain")));
     }
 
     #[test]
