@@ -69,7 +69,8 @@ pub enum DatasetError {
     /// A malformed record: `instances.jsonl:17: field actions[3]: ...`.
     #[error("{file}:{line}: field {field}: {message}")]
     Field {
-        /// The file (relative to the dataset directory).
+        /// The file: its path in the dataset directory when the dataset was loaded from one
+        /// (`DIR/instances.jsonl`, see [`DatasetError::in_dir`]), else its name.
         file: String,
         /// One-based line number (1 for `dataset.json` as a whole when the parser gives no
         /// line).

@@ -52,6 +52,14 @@ fn load_error(dir: &Path) -> (String, usize, String, String) {
             else {
                 unreachable!()
             };
+            // The error names the file by its path in the dataset: which dataset is wrong.
+            let prefix = format!("{}/", dir.display());
+            assert!(
+                file.starts_with(&prefix) && text.starts_with(&prefix),
+                "{text}"
+            );
+            let file = file[prefix.len()..].to_string();
+            let text = text[prefix.len()..].to_string();
             (file, line, field, text)
         }
         other => panic!("expected a field error, got {other}"),
