@@ -434,7 +434,7 @@ pub fn decode_png(bytes: &[u8]) -> Result<(u32, u32), Reason> {
     let mut reader = decoder.read_info().map_err(|e| bad("not a PNG", e))?;
     let len = reader
         .output_buffer_size()
-        .ok_or_else(|| Reason::ImageTooLarge { width, height })?;
+        .ok_or(Reason::ImageTooLarge { width, height })?;
     let mut buf = vec![0u8; len];
     reader
         .next_frame(&mut buf)
