@@ -388,7 +388,9 @@ fn a_closed_stdout_ends_every_command_quietly() {
 #[test]
 fn a_megabyte_of_input_is_echoed_in_a_short_one_line_error() {
     let dir = tempfile::tempdir().unwrap();
-    let big = "x".repeat(1 << 20);
+    // As long as each file's cap allows (a state 64 KiB, a step list 1 MiB: step-io).
+    let big = "x".repeat(60 << 10);
+    let huge = "x".repeat((1 << 20) - 100);
     let s = dir.path().join("big.json");
     std::fs::write(
         &s,
@@ -415,7 +417,7 @@ fn a_megabyte_of_input_is_echoed_in_a_short_one_line_error() {
     let a = dir.path().join("a.txt");
     std::fs::write(
         &a,
-        format!("Left: Idle | Right: Idle\nLeft: Pick block 1{big} | Right: Idle\n"),
+        format!("Left: Idle | Right: Idle\nLeft: Pick block 1{huge} | Right: Idle\n"),
     )
     .unwrap();
     let out = step(&[
