@@ -66,7 +66,8 @@ fn hidden(c: char) -> bool {
         )
 }
 
-/// `text` with [`hidden`] characters written as escapes (`\n`, `\u{feff}`).
+/// `text` with line breaks, other control characters and invisible ones (a byte-order
+/// mark, zero-width spaces) written as escapes (`\n`, `\u{feff}`).
 pub fn visible(text: &str) -> Cow<'_, str> {
     if !text.chars().any(hidden) {
         return Cow::Borrowed(text);
