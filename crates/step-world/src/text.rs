@@ -55,21 +55,108 @@ pub fn ellipsize_middle(text: &str, max: usize) -> Cow<'_, str> {
     Cow::Owned(format!("{head}{GAP}{tail}"))
 }
 
+/// Characters an echo shows escaped: line breaks and other control characters (they
+/// would split or garble a one-line message) and invisible ones (a byte-order mark, a
+/// zero-width space), which would make a message name a value the reader cannot see.
+fn hidden(c: char) -> bool {
+    c.is_control()
+        || matches!(
+            c,
+            '\u{feff}' | '\u{200b}' | '\u{200c}' | '\u{200d}' | '\u{2028}' | '\u{2029}'
+        )
+}
+
+/// `text` with line breaks, other control characters and invisible ones (a byte-order
+/// mark, zero-width spaces) written as escapes (`\n`, `\u{feff}`).
+pub fn visible(text: &str) -> Cow<'_, str> {
+    if !text.chars().any(hidden) {
+        return Cow::Borrowed(text);
+    }
+    let mut out = String::with_capacity(text.len() + 8);
+    for c in text.chars() {
+        if hidden(c) {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    Cow::Owned(out)
+}
+
 /// One echoed value (a block, an attribute, an action, a task name), at most
-/// [`ECHO_CHARS`] characters.
+/// [`ECHO_CHARS`] characters, on one line with nothing invisible ([`visible`]).
 pub fn echo(text: &str) -> Cow<'_, str> {
-    ellipsize(text, ECHO_CHARS)
+    match visible(text) {
+        Cow::Borrowed(t) => ellipsize(t, ECHO_CHARS),
+        Cow::Owned(t) => Cow::Owned(ellipsize(&t, ECHO_CHARS).into_owned()),
+    }
 }
 
 /// A whole message that may contain echoed input (a parser's), at most [`MESSAGE_CHARS`]
-/// characters.
+/// characters, on one line with nothing invisible.
 pub fn echo_message(text: &str) -> Cow<'_, str> {
-    ellipsize_middle(text, MESSAGE_CHARS)
+    match visible(text) {
+        Cow::Borrowed(t) => ellipsize_middle(t, MESSAGE_CHARS),
+        Cow::Owned(t) => Cow::Owned(ellipsize_middle(&t, MESSAGE_CHARS).into_owned()),
+    }
+}
+
+/// An error and its causes as one line, `outer: cause: root`, each cause shown once: a
+/// cause whose text its parent's message already contains (a `{0}` or `{source}` in the
+/// parent's format and the same error as its `source()`) is not repeated. Lines of a
+/// multi-line cause are joined with `; `, so the result is always one line.
+pub fn cause_chain(error: &(dyn std::error::Error + 'static)) -> String {
+    let mut out = String::new();
+    let mut next = Some(error);
+    while let Some(e) = next {
+        let text = e.to_string();
+        let text = text.trim();
+        if !text.is_empty() && !out.contains(text) {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(text);
+        }
+        next = e.source();
+    }
+    out.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[derive(Debug, thiserror::Error)]
+    enum Inner {
+        #[error("instances.jsonl:3: field task: unknown task")]
+        Field,
+    }
+
+    #[derive(Debug, thiserror::Error)]
+    enum Outer {
+        #[error("dataset: {0}")]
+        Repeats(#[from] Inner),
+        #[error("while loading")]
+        Adds(#[source] Inner),
+    }
+
+    #[test]
+    fn a_cause_is_shown_once() {
+        let repeated = Outer::Repeats(Inner::Field);
+        assert_eq!(
+            cause_chain(&repeated),
+            "dataset: instances.jsonl:3: field task: unknown task"
+        );
+        let added = Outer::Adds(Inner::Field);
+        assert_eq!(
+            cause_chain(&added),
+            "while loading: instances.jsonl:3: field task: unknown task"
+        );
+    }
 
     #[test]
     fn short_text_is_untouched() {
@@ -92,6 +179,14 @@ mod tests {
             m.starts_with("head") && m.ends_with("tail") && m.contains(" … "),
             "{m}"
         );
+    }
+
+    #[test]
+    fn echoes_are_one_visible_line() {
+        assert_eq!(echo("json\n{"), "json\\n{");
+        assert_eq!(echo("\u{feff}Left"), "\\u{feff}Left");
+        assert_eq!(echo_message("a\r\nb\tc"), "a\\r\\nb\\tc");
+        assert!(matches!(echo("plain"), Cow::Borrowed("plain")));
     }
 
     #[test]
