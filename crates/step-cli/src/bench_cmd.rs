@@ -95,7 +95,8 @@ pub fn run_latency_cmd(a: &BenchLatencyArgs) -> Result<i32> {
         rollouts: a.rollouts,
         modes: chosen_modes(&a.modes)?,
         parallel: a.parallel,
-        progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        // Bars on a terminal, a line per finished mode everywhere (step_eval::bench).
+        progress: true,
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

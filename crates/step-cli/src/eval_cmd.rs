@@ -37,16 +37,18 @@ pub struct EvalArgs {
     /// STEP's max rollouts, comma-separated (one unit per value).
     #[arg(long, value_delimiter = ',', default_value = "3")]
     pub rollouts: Vec<u32>,
-    /// Evaluate a seeded sample of this many instances covering every task.
+    /// Evaluate a seeded sample of this many instances covering every task (so at least
+    /// one per task: 8 for the built-in tasks).
     #[arg(long)]
     pub sample: Option<usize>,
     /// Seed of the sample, the simulated model and the executor's draws.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Units in flight at once.
+    /// Units in flight at once (1 to 1024).
     #[arg(long, default_value_t = 4)]
     pub concurrency: usize,
-    /// Executor draws of assistance parameters per unit (metrics are averaged).
+    /// Executor draws of assistance parameters per unit, where the exact expectation is
+    /// too large to enumerate (metrics are averaged; 1 to 10000).
     #[arg(long, default_value_t = 5)]
     pub draws: u32,
     /// Config file for real model profiles (default: $STEP_CONFIG, ./step.toml, built-in).
@@ -58,8 +60,8 @@ pub struct EvalArgs {
     /// Ablation: give STEP the ground-truth current state instead of estimating it.
     #[arg(long)]
     pub gt_state: bool,
-    /// The order of STEP's queries: sequential (the paper's), concurrent, pipelined or
-    /// speculative. Time only: the results are identical.
+    /// The order of STEP's queries: sequential (the paper's), concurrent, pipelined,
+    /// speculative or streaming. Time only: the results are identical.
     #[arg(long, default_value = "concurrent")]
     pub schedule: Schedule,
     /// STEP's state propagation: two-step (the paper's), or the output-changing
@@ -93,6 +95,14 @@ pub struct EvalArgs {
 
 /// `step report` flags.
 #[derive(Debug, clap::Args)]
+#[command(
+    long_about = "Write the report of a `step eval` run into RUN: report.md (printed), \
+report.json, report.html with the plots (RUN/plots/*.png) and storyboards of a few units \
+(RUN/storyboards/*.png: the true hand-over state beside STEP's predicted states), and \
+SIM.md when a table shows the simulated model. The storyboards need the run's dataset, \
+found from any folder and after the run and dataset are moved together; without it the \
+report says so and has none."
+)]
 pub struct ReportArgs {
     /// The run directory of `step eval`.
     pub run: PathBuf,
@@ -113,7 +123,10 @@ pub struct DemoArgs {
     /// Instances of the demo dataset (CI uses fewer).
     #[arg(long, default_value_t = DEMO_INSTANCES)]
     pub instances: usize,
-    /// No progress bars.
+    /// Seed of the demo dataset and of the run (the simulated model, the executor).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// No progress bars and no report text: print only the report's path.
     #[arg(long)]
     pub quiet: bool,
 }
@@ -270,6 +283,9 @@ pub fn run_eval(a: &EvalArgs) -> anyhow::Result<i32> {
 /// `step report RUN`: writes report.md and report.json, prints one of them.
 pub fn run_report(a: &ReportArgs) -> anyhow::Result<i32> {
     let files = write_report(&a.run)?;
+    for w in &files.warnings {
+        eprintln!("warning: {w}");
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&files.report)?);
     } else if !a.quiet {
@@ -278,10 +294,18 @@ pub fn run_report(a: &ReportArgs) -> anyhow::Result<i32> {
     Ok(0)
 }
 
-/// `step demo`: generate, evaluate, report; prints the report.
+/// `step demo`: generate, evaluate, report; prints the report (with `--quiet`, only its
+/// path).
 pub fn run_demo(a: &DemoArgs) -> anyhow::Result<i32> {
-    let s = runtime()?.block_on(demo(&a.out, a.instances, !a.quiet))?;
-    print!("{}", s.report.text);
+    let s = runtime()?.block_on(demo(&a.out, a.instances, a.seed, !a.quiet))?;
+    for w in &s.report.warnings {
+        eprintln!("warning: {w}");
+    }
+    if a.quiet {
+        crate::output::print(&format!("{}\n", s.report.markdown.display()))?;
+        return Ok(exit_code(&s.run));
+    }
+    crate::output::print(&s.report.text)?;
     eprintln!(
         "{} instances generated in {:.1} s; {}",
         s.dataset.instances,

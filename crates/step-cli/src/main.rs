@@ -106,11 +106,12 @@ fn main() -> ExitCode {
         Command::Plan(args) => plan_cmd::run(args),
         Command::Render(args) => render_cmd::run(args),
         Command::Sim(SimCmd::Serve(args)) => sim_cmd::run_serve(args),
-        Command::Model(ModelCmd::Ping { model, config, n }) => model_cmd::run_ping(
-            model.as_deref(),
-            config.as_deref(),
-            n.unwrap_or_else(|| step_planner::PipelineConfig::default().n),
-        ),
+        Command::Model(ModelCmd::Ping { model, config, n }) => {
+            let n = n.unwrap_or_else(|| step_planner::PipelineConfig::default().n);
+            step_eval::options::check_samples(n)
+                .map_err(anyhow::Error::from)
+                .and_then(|()| model_cmd::run_ping(model.as_deref(), config.as_deref(), n))
+        }
     };
     match result {
         Ok(code) => ExitCode::from(u8::try_from(code).unwrap_or(1)),

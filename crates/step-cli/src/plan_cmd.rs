@@ -117,6 +117,9 @@ fn choose_model(flag: Option<&str>) -> ModelChoice {
 
 /// Run `step plan`; returns the exit code.
 pub fn run(args: &PlanArgs) -> Result<i32> {
+    // The same checks and messages as `step eval` (step_eval::options): no clamping.
+    step_eval::options::check_completion(args.completion)?;
+    step_eval::options::check_rollouts(args.rollouts)?;
     let tasks = Arc::new(TaskSet::builtin()?);
     let method: Method = args.method.parse().map_err(anyhow::Error::msg)?;
     let (mut hand_over, truth, pool) = load_hand_over(args)?;

@@ -57,7 +57,8 @@ pub struct BenchConfig {
     pub modes: Vec<Mode>,
     /// Timed hand-overs in flight at once (at least 1).
     pub parallel: usize,
-    /// Show progress bars (on a terminal).
+    /// Show progress on stderr: bars on a terminal, and a line per finished pass and mode
+    /// (on a terminal above the bar, elsewhere alone), so a long bench is never silent.
     pub progress: bool,
 }
 
@@ -647,14 +648,26 @@ fn bar(show: bool, len: usize, what: &str) -> indicatif::ProgressBar {
     bar
 }
 
+/// A progress line on stderr: above the bar on a terminal, alone elsewhere.
+fn note(show: bool, bar: &indicatif::ProgressBar, line: String) {
+    if !show {
+        return;
+    }
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
+}
+
 /// Runs the bench.
 pub async fn run_latency(a: &BenchConfig) -> Result<BenchReport, EvalError> {
-    if a.instances == 0 {
-        return Err(EvalError::Config {
-            field: "instances".into(),
-            message: "at least 1".into(),
-        });
-    }
+    use crate::options;
+    options::check_instances(a.instances)?;
+    options::check_in_flight("quality-instances", a.quality_instances)?;
+    options::check_in_flight("parallel", a.parallel)?;
+    options::check_completion(a.completion)?;
+    options::check_rollouts(a.rollouts)?;
     if a.modes.is_empty() {
         return Err(EvalError::Config {
             field: "modes".into(),
@@ -677,7 +690,15 @@ pub async fn run_latency(a: &BenchConfig) -> Result<BenchReport, EvalError> {
                 height: 240,
                 ..GenerateConfig::default()
             };
-            generate(&config, &dir, false)?;
+            let started = Instant::now();
+            let made = generate(&config, &dir, a.progress)?;
+            if a.progress {
+                eprintln!(
+                    "bench: generated a dataset of {} instances in {:.1} s",
+                    made.instances,
+                    started.elapsed().as_secs_f64()
+                );
+            }
             _temp = t;
             dir
         }
@@ -694,7 +715,8 @@ pub async fn run_latency(a: &BenchConfig) -> Result<BenchReport, EvalError> {
         a.modes.len() * inputs.hand_overs.len(),
         "hand-overs without delay (quality, local overhead)",
     );
-    for mode in &a.modes {
+    let pass = Instant::now();
+    for (m, mode) in a.modes.iter().enumerate() {
         let mut plans = Vec::new();
         for (_, _, h) in &inputs.hand_overs {
             let (sample, plan) = run_one(&inputs, a, *mode, LatencyProfile::zero(), h).await?;
@@ -704,6 +726,18 @@ pub async fn run_latency(a: &BenchConfig) -> Result<BenchReport, EvalError> {
             progress.inc(1);
         }
         qualities.push(quality(&inputs, &plans, a.seed));
+        note(
+            a.progress,
+            &progress,
+            format!(
+                "bench: without delay [{}/{}] {}: {} hand-overs, {:.1} s so far",
+                m + 1,
+                a.modes.len(),
+                mode.label,
+                inputs.hand_overs.len(),
+                pass.elapsed().as_secs_f64()
+            ),
+        );
     }
     progress.finish_and_clear();
     // Timed: every mode's hand-overs, `parallel` at a time; each is timed on its own.
@@ -712,6 +746,13 @@ pub async fn run_latency(a: &BenchConfig) -> Result<BenchReport, EvalError> {
         a.modes.len() * timed,
         "hand-overs behind the latency model",
     );
+    let pass = Instant::now();
+    let left: Vec<std::sync::atomic::AtomicUsize> = a
+        .modes
+        .iter()
+        .map(|_| std::sync::atomic::AtomicUsize::new(timed))
+        .collect();
+    let finished_modes = std::sync::atomic::AtomicUsize::new(0);
     let jobs = a
         .modes
         .iter()
@@ -724,9 +765,26 @@ pub async fn run_latency(a: &BenchConfig) -> Result<BenchReport, EvalError> {
         .map(|(m, mode, h)| {
             let inputs = &inputs;
             let progress = &progress;
+            let (left, finished_modes) = (&left, &finished_modes);
             async move {
                 let r = run_one(inputs, a, mode, a.latency, h).await;
                 progress.inc(1);
+                let last = left
+                    .get(m)
+                    .is_some_and(|l| l.fetch_sub(1, std::sync::atomic::Ordering::Relaxed) == 1);
+                if last {
+                    let done = finished_modes.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                    note(
+                        a.progress,
+                        progress,
+                        format!(
+                            "bench: behind the latency model [{done}/{}] {}: {timed} hand-overs done, {:.1} s so far",
+                            a.modes.len(),
+                            mode.label,
+                            pass.elapsed().as_secs_f64()
+                        ),
+                    );
+                }
                 (m, r)
             }
         });

@@ -2,8 +2,12 @@
 //!
 //! Generates a small synthetic dataset covering every task, evaluates the baseline and
 //! STEP (1, 2 and 3 rollouts) with the simulated model and the oracle at 30/50/70/90 %
-//! completion, and writes the report. Everything is seeded: the same size gives the same
-//! `results.jsonl`. The figures come from the *simulated model* and say so.
+//! completion, and writes the report. Everything is seeded: the same size and seed give
+//! the same `results.jsonl`. The figures come from the *simulated model* and say so.
+//!
+//! Interrupted at any moment, the demo leaves nothing in the way of the next: the dataset
+//! is built aside and renamed into place ([`step_sim::outdir`]), the run resumes, and the
+//! report's files are replaced whole.
 
 use std::path::{Path, PathBuf};
 
@@ -27,10 +31,16 @@ pub struct DemoSummary {
     pub report: ReportFiles,
 }
 
-/// The demo's dataset settings for `instances` instances (one example operator in six).
+/// The demo's dataset settings for `instances` instances (one example operator in six),
+/// with dataset seed 0.
 pub fn demo_dataset_config(instances: usize) -> GenerateConfig {
+    demo_dataset_config_seeded(instances, 0)
+}
+
+/// The demo's dataset settings for `instances` instances and dataset seed `seed`.
+pub fn demo_dataset_config_seeded(instances: usize, seed: u64) -> GenerateConfig {
     GenerateConfig {
-        seed: 0,
+        seed,
         instances,
         operators: 6,
         example_operators: 1,
@@ -51,24 +61,27 @@ pub fn demo_eval_config(dataset: PathBuf, run: PathBuf, concurrency: usize) -> E
 }
 
 /// Runs the demo into `out_dir` (`dataset/`, `run/` with the report), with `instances`
-/// dataset instances. A previous demo's run directory is reused (finished units are
-/// skipped) when the size is the same; the dataset is regenerated identically.
+/// dataset instances and `seed` as the dataset's seed and the run's (the simulated
+/// model's and the executor's). A previous demo's run directory is reused (finished units
+/// are skipped) when the size and seed are the same; the dataset is regenerated
+/// identically.
 pub async fn run_demo(
     out_dir: &Path,
     instances: usize,
+    seed: u64,
     progress: bool,
 ) -> Result<DemoSummary, EvalError> {
-    if instances == 0 {
-        return Err(EvalError::Config {
-            field: "instances".into(),
-            message: "at least one instance".into(),
-        });
-    }
+    crate::options::check_instances(instances)?;
     let ds_dir = out_dir.join("dataset");
     let run_dir = out_dir.join("run");
-    let dataset = generate(&demo_dataset_config(instances), &ds_dir, progress)?;
+    let dataset = generate(
+        &demo_dataset_config_seeded(instances, seed),
+        &ds_dir,
+        progress,
+    )?;
     let config = EvalConfig {
         progress,
+        seed,
         ..demo_eval_config(ds_dir, run_dir.clone(), 4)
     };
     let run = run_eval(&config).await?;

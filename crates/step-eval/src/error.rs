@@ -31,6 +31,16 @@ pub enum EvalError {
         /// Why.
         message: String,
     },
+    /// A command-line option out of its range ([`crate::options`]): `--completion 150: ...`.
+    #[error("--{flag} {value}: {message}")]
+    Flag {
+        /// The option, without its dashes.
+        flag: String,
+        /// The value given.
+        value: String,
+        /// What is accepted.
+        message: String,
+    },
     /// The run directory holds a run made with another configuration.
     #[error(
         "{run}: the run was started with another configuration ({difference}); use a new --out directory"
@@ -81,6 +91,9 @@ pub enum EvalError {
         /// What happened.
         message: String,
     },
+    /// An output directory could not be prepared or put in place.
+    #[error(transparent)]
+    OutDir(#[from] step_sim::outdir::OutDirError),
     /// The model layer (configuration, client, cache).
     #[error("model: {0}")]
     Llm(#[from] step_llm::LlmError),

@@ -23,6 +23,9 @@
 //!   with the simulated model standing in for the answers.
 //! * [`lock`] — one `step eval` per run directory (an advisory lock the OS releases when
 //!   the holder dies).
+//! * [`options`] — the one check of the numeric options every command shares
+//!   (completion 1–99, rollouts, draws, instances, in flight, samples, `--sample`), with
+//!   one message each.
 //! * [`report`] — `step report`: `report.md`, `report.json`, `report.html` and the
 //!   [`plot`]s; every table names its model, and `sim` figures say "simulated model".
 //! * [`storyboard`] — the ground-truth hand-over state beside the predicted states, as one
@@ -38,6 +41,7 @@ pub mod estimate;
 pub mod handover;
 pub mod lock;
 pub mod metrics;
+pub mod options;
 pub mod plot;
 pub mod report;
 pub mod run;

@@ -86,6 +86,9 @@ pub struct ReportFiles {
     pub report: Report,
     /// The Markdown text.
     pub text: String,
+    /// What the user should know about the report (storyboards left out because the
+    /// run's dataset was not found), for stderr.
+    pub warnings: Vec<String>,
 }
 
 #[derive(Debug, Clone)]
@@ -304,9 +307,19 @@ fn build(rows: &[Row], run: &str) -> Report {
         let mine: Vec<&Row> = rows.iter().filter(|r| r.model == *model).collect();
         let step_r = main_rollouts(&mine);
         let caption = model_caption(model, label);
+        // "Comparison with the baseline" only where there is a baseline to compare with:
+        // the oracle's table is the upper bound, not a comparison.
+        let has = |f: &dyn Fn(&str) -> bool| mine.iter().any(|r| f(&r.method));
+        let title = if !has(&|m| m != "oracle") {
+            "Upper bound: the oracle (true task and state, optimal symbolic plan)"
+        } else if has(&|m| m == "baseline") && has(&|m| m != "baseline") {
+            "Comparison with the baseline"
+        } else {
+            "Main results"
+        };
         let mut main = Table {
             name: format!("main/{model}"),
-            title: "Comparison with the baseline".into(),
+            title: title.into(),
             caption: format!(
                 "{caption}{}; final error relabeling-invariant (exact labels in parentheses)",
                 if step_r > 0 {
@@ -743,17 +756,20 @@ fn html_escape(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
+        .replace('"', "&quot;")
 }
 
 /// The HTML form of a report, with its plots (paths relative to the run directory).
 pub fn to_html(r: &Report) -> String {
-    to_html_with(r, &[])
+    to_html_with(r, &crate::storyboard::ReportStoryboards::default())
 }
 
-/// The HTML form with storyboards: (image path relative to the run directory, caption).
-pub fn to_html_with(r: &Report, storyboards: &[(String, String)]) -> String {
+/// The HTML form with storyboards. Each storyboard is shown at its natural size in a
+/// horizontally scrolling box (never squeezed to the page width), links its full-size
+/// image, and lists its panels with the action and `d_T` of each.
+pub fn to_html_with(r: &Report, storyboards: &crate::storyboard::ReportStoryboards) -> String {
     let mut s = String::from(
-        "<!doctype html>\n<html><head><meta charset=\"utf-8\"><title>STEP evaluation report</title>\n<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse;margin-bottom:1.5em}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}caption{text-align:left;font-style:italic;padding:4px 0}</style></head><body>\n",
+        "<!doctype html>\n<html><head><meta charset=\"utf-8\"><title>STEP evaluation report</title>\n<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse;margin-bottom:1.5em}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}caption{text-align:left;font-style:italic;padding:4px 0}figure.storyboard{margin:0 0 2em}.scroll{overflow-x:auto;border:1px solid #ccc;padding:4px;background:#fff}.scroll img{display:block;max-width:none}figcaption ol{margin:4px 0;padding-left:1.5em}</style></head><body>\n",
     );
     let _ = writeln!(
         s,
@@ -803,19 +819,34 @@ pub fn to_html_with(r: &Report, storyboards: &[(String, String)]) -> String {
             );
         }
     }
-    if !storyboards.is_empty() {
-        s.push_str("<h2>Storyboards</h2>\n<p>The ground-truth hand-over state, then STEP's estimated current state and every predicted state.</p>\n");
-        for (img, caption) in storyboards {
-            let _ = writeln!(
-                s,
-                "<figure><img src=\"{}\" alt=\"storyboard\" style=\"max-width:100%\"><figcaption>{}</figcaption></figure>",
-                html_escape(img),
-                html_escape(caption)
-            );
-        }
+    if !storyboards.boards.is_empty() || storyboards.warning.is_some() {
+        s.push_str("<h2>Storyboards</h2>\n<p>The ground-truth hand-over state, then STEP's estimated current state and every predicted state, left to right; click an image for its full size.</p>\n");
+    }
+    if let Some(w) = &storyboards.warning {
+        let _ = writeln!(
+            s,
+            "<p class=\"warning\"><strong>{}</strong></p>",
+            html_escape(w)
+        );
+    }
+    for b in &storyboards.boards {
+        let img = html_escape(&b.image);
+        let panels: String = b
+            .panels
+            .iter()
+            .map(|p| format!("<li>{}</li>", html_escape(p)))
+            .collect();
+        let _ = writeln!(
+            s,
+            "<figure class=\"storyboard\"><div class=\"scroll\"><a href=\"{img}\"><img class=\"storyboard\" src=\"{img}\" alt=\"storyboard: {}\"></a></div><figcaption>{}<ol>{panels}</ol></figcaption></figure>",
+            html_escape(&b.title),
+            html_escape(&b.title)
+        );
     }
     // A check for headless browsers (scripts/check-report-html.sh): every image loaded.
-    s.push_str("<script>window.addEventListener('load',function(){var bad=[].filter.call(document.images,function(i){return !(i.complete&&i.naturalWidth>0)});document.body.setAttribute('data-images',bad.length?'broken '+bad.length:'ok '+document.images.length)});</script>\n");
+    // And every storyboard is drawn at its natural width (not squeezed) inside a link to
+    // the image itself.
+    s.push_str("<script>window.addEventListener('load',function(){var bad=[].filter.call(document.images,function(i){return !(i.complete&&i.naturalWidth>0)});document.body.setAttribute('data-images',bad.length?'broken '+bad.length:'ok '+document.images.length);var sb=document.querySelectorAll('img.storyboard'),worse=[].filter.call(sb,function(i){var a=i.closest('a');return i.getBoundingClientRect().width<i.naturalWidth-0.5||!a||a.href!==i.src});document.body.setAttribute('data-storyboards',worse.length?'squeezed or unlinked '+worse.length:'ok '+sb.length)});</script>\n");
     s.push_str("</body></html>\n");
     s
 }
@@ -1063,8 +1094,12 @@ fn mark_incomplete(conn: &Connection, db: &Path, report: &mut Report) -> Result<
     Ok(())
 }
 
-/// Writes `report.md` and `report.json` into `run_dir`.
+/// Writes `report.md`, `report.json`, `report.html`, the plots and the storyboards into
+/// `run_dir`. Each file is replaced whole and each folder is built aside and renamed into
+/// place ([`step_sim::outdir`]), so an interrupted report leaves the previous one or the
+/// new one, and the next `step report` is never in its way.
 pub fn write_report(run_dir: &Path) -> Result<ReportFiles, EvalError> {
+    use step_sim::outdir::{Staged, write_file};
     let db = run_dir.join(RESULTS_DB);
     if !db.is_file() {
         return Err(EvalError::io(
@@ -1074,31 +1109,32 @@ pub fn write_report(run_dir: &Path) -> Result<ReportFiles, EvalError> {
     }
     let conn = Connection::open(&db).map_err(|e| EvalError::db(&db, e))?;
     let rows = load_rows(&conn, &db)?;
-    let dir = run_dir.join(PLOTS_DIR);
-    std::fs::create_dir_all(&dir).map_err(|e| EvalError::io(&dir, e))?;
+    let staged = Staged::begin(&run_dir.join(PLOTS_DIR), |_| Ok(()))?;
     for (file, plot) in plots(&rows) {
-        let path = dir.join(&file);
+        let path = staged.path().join(&file);
         std::fs::write(&path, render(&plot)?).map_err(|e| EvalError::io(&path, e))?;
     }
+    staged.commit()?;
     let report = build_report(run_dir)?;
     let html = run_dir.join(REPORT_HTML);
     let boards = crate::storyboard::report_storyboards(run_dir)?;
-    std::fs::write(&html, to_html_with(&report, &boards)).map_err(|e| EvalError::io(&html, e))?;
+    write_file(&html, to_html_with(&report, &boards))?;
     let text = to_markdown(&report);
     let markdown = run_dir.join(REPORT_MD);
-    std::fs::write(&markdown, &text).map_err(|e| EvalError::io(&markdown, e))?;
+    write_file(&markdown, &text)?;
     let json = run_dir.join(REPORT_JSON);
     let body = serde_json::to_string_pretty(&report).map_err(|e| EvalError::io(&json, e))?;
-    std::fs::write(&json, body + "\n").map_err(|e| EvalError::io(&json, e))?;
+    write_file(&json, body + "\n")?;
     if rows.iter().any(|r| is_simulated(&r.label)) {
-        let doc = run_dir.join(SIM_DOC);
-        std::fs::write(&doc, SIM_DOC_TEXT).map_err(|e| EvalError::io(&doc, e))?;
+        write_file(&run_dir.join(SIM_DOC), SIM_DOC_TEXT)?;
     }
+    let warnings = boards.warning.into_iter().collect();
     Ok(ReportFiles {
         markdown,
         json,
         html,
         report,
         text,
+        warnings,
     })
 }

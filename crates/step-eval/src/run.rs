@@ -171,15 +171,11 @@ impl EvalConfig {
                 return bad("methods", e);
             }
         }
-        if self.completions.is_empty() || self.completions.iter().any(|&c| c == 0 || c >= 100) {
-            return bad("completion", "one or more percentages in 1..=99".into());
-        }
+        crate::options::check_completions(&self.completions)?;
         if self.models.is_empty() {
             return bad("model", "at least one model".into());
         }
-        if self.rollouts.is_empty() || self.rollouts.contains(&0) {
-            return bad("rollouts", "one or more values ≥ 1".into());
-        }
+        crate::options::check_rollouts_list(&self.rollouts)?;
         fn dup<T: Ord + std::fmt::Debug>(v: &[T]) -> Option<&T> {
             let mut seen = BTreeSet::new();
             v.iter().find(|x| !seen.insert(*x))
@@ -201,15 +197,12 @@ impl EvalConfig {
         if let Some(d) = dup(&self.rollouts) {
             return bad("rollouts", format!("{d} is listed twice"));
         }
-        if self.sample == Some(0) {
-            return bad("sample", "at least one instance".into());
+        if let Some(n) = self.sample {
+            // The task count is known only with the dataset: `load_units` checks the rest.
+            crate::options::check_sample(n, 1)?;
         }
-        if self.concurrency == 0 {
-            return bad("concurrency", "at least 1".into());
-        }
-        if self.draws == 0 {
-            return bad("draws", "at least 1".into());
-        }
+        crate::options::check_in_flight("concurrency", self.concurrency)?;
+        crate::options::check_draws(self.draws)?;
         if let Some(c) = self.max_cost
             && !(c.is_finite() && c >= 0.0)
         {
@@ -369,7 +362,7 @@ pub fn plan_units(config: &EvalConfig, instances: &[&Instance]) -> Vec<Unit> {
     out
 }
 
-fn file_hash(path: &Path) -> Result<String, EvalError> {
+pub(crate) fn file_hash(path: &Path) -> Result<String, EvalError> {
     let bytes = std::fs::read(path).map_err(|e| EvalError::io(path, e))?;
     Ok(hex::encode(Sha256::digest(&bytes)))
 }
@@ -963,6 +956,10 @@ fn setup_models(config: &EvalConfig) -> Result<RealModels, EvalError> {
 pub(crate) fn load_units(config: &EvalConfig) -> Result<(Dataset, Vec<Unit>), EvalError> {
     config.validate()?;
     let ds = Dataset::load(&config.dataset)?;
+    if let Some(n) = config.sample {
+        let tasks: BTreeSet<&str> = ds.evaluated().map(|i| i.task.as_str()).collect();
+        crate::options::check_sample(n, tasks.len())?;
+    }
     let instances = select_instances(&ds, config.sample, config.seed);
     if instances.is_empty() {
         return Err(EvalError::Config {
@@ -1090,13 +1087,26 @@ pub async fn run_eval_until(
     check_config(&conn, &config.out, &fingerprint(config)?)?;
     let planned_json =
         serde_json::to_string(&planned(&units)).map_err(|e| EvalError::db(&db, e))?;
-    for (key, value) in [
+    // The dataset's place, absolute and relative to the run, so that `step report` finds
+    // it from any folder and after the two are moved together.
+    let dataset_abs = std::fs::canonicalize(&config.dataset).unwrap_or(config.dataset.clone());
+    let dataset_rel = std::fs::canonicalize(&config.out)
+        .ok()
+        .and_then(|run| crate::storyboard::relative_path(&run, &dataset_abs));
+    let mut keys = vec![
         (
             crate::storyboard::DATASET_DIR_KEY,
-            config.dataset.display().to_string(),
+            dataset_abs.display().to_string(),
         ),
         (UNITS_PLANNED_KEY, planned_json),
-    ] {
+    ];
+    if let Some(rel) = dataset_rel {
+        keys.push((
+            crate::storyboard::DATASET_REL_KEY,
+            rel.display().to_string(),
+        ));
+    }
+    for (key, value) in keys {
         conn.execute(
             "INSERT OR REPLACE INTO run_config (key, value) VALUES (?1, ?2)",
             params![key, value],

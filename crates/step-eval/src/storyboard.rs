@@ -28,6 +28,20 @@ pub fn storyboard(
     plan: &PlanResult,
     opts: &RenderOptions,
 ) -> Result<(Vec<u8>, Vec<String>), EvalError> {
+    storyboard_drawn(truth, plan, opts).map(|(png, skipped, _)| (png, skipped))
+}
+
+/// A storyboard's PNG, the notes on the states left out, and the indices (into
+/// `plan.states`) of the predicted states drawn.
+type Drawn = (Vec<u8>, Vec<String>, Vec<usize>);
+
+/// [`storyboard`], with the indices of the predicted states drawn.
+fn storyboard_drawn(
+    truth: Option<&State>,
+    plan: &PlanResult,
+    opts: &RenderOptions,
+) -> Result<Drawn, EvalError> {
+    let mut drawn = Vec::new();
     let mut states = Vec::new();
     let mut labels = Vec::new();
     let mut skipped = Vec::new();
@@ -55,6 +69,7 @@ pub fn storyboard(
             Ok(()) => {
                 states.push(*s);
                 labels.push(label);
+                drawn.push(i);
             }
             Err(e) => skipped.push(format!("{label} is not drawn: {e}")),
         }
@@ -67,29 +82,171 @@ pub fn storyboard(
     let png = storyboard_png(&states, &labels, opts).map_err(|e| EvalError::Storyboard {
         message: e.to_string(),
     })?;
-    Ok((png, skipped))
+    Ok((png, skipped, drawn))
 }
 
-/// Where `step eval` recorded the dataset of a run (not part of the configuration
-/// fingerprint: the dataset is identified by its hashes there).
+/// Where `step eval` recorded the dataset of a run, as an absolute path (not part of the
+/// configuration fingerprint: the dataset is identified by its hashes there). Runs made
+/// before [`DATASET_REL_KEY`] existed hold the path as given, relative to where `step
+/// eval` ran.
 pub(crate) const DATASET_DIR_KEY: &str = "dataset_dir";
 
-/// Draw storyboards of a few STEP units of the run (at 50 % completion first, then
-/// others) into `RUN/storyboards/`, returning (file, caption) pairs for the HTML report.
-/// Without the dataset (moved or deleted) there is nothing to compare with: none.
-pub fn report_storyboards(run_dir: &Path) -> Result<Vec<(String, String)>, EvalError> {
+/// The same dataset relative to the run directory, so a run and its dataset moved
+/// together still find each other.
+pub(crate) const DATASET_REL_KEY: &str = "dataset_dir_relative";
+
+/// `to` relative to `from` (both absolute and canonical): `../ds` from `/a/run` to `/a/ds`.
+pub(crate) fn relative_path(from: &Path, to: &Path) -> Option<PathBuf> {
+    use std::path::Component;
+    let a: Vec<Component> = from.components().collect();
+    let b: Vec<Component> = to.components().collect();
+    // Different roots or prefixes (another drive): no relative path.
+    if a.first() != b.first() {
+        return None;
+    }
+    let common = a.iter().zip(&b).take_while(|(x, y)| x == y).count();
+    let mut out = PathBuf::new();
+    for _ in common..a.len() {
+        out.push("..");
+    }
+    for c in b.iter().skip(common) {
+        out.push(c.as_os_str());
+    }
+    if out.as_os_str().is_empty() {
+        out.push(".");
+    }
+    Some(out)
+}
+
+/// The run's dataset: the first of (the path relative to the run directory, the
+/// absolute path, the path as recorded by older runs) that holds the dataset the run was
+/// made from (its `instances.jsonl` hash matches the run's). `Err` is the warning to
+/// show when none does.
+pub(crate) fn find_dataset(
+    run_dir: &Path,
+    conn: &Connection,
+) -> Result<Result<Dataset, String>, EvalError> {
     let db = run_dir.join(RESULTS_DB);
-    let conn = Connection::open(&db).map_err(|e| EvalError::db(&db, e))?;
-    let dir: Option<String> = conn
-        .query_row(
+    let value = |key: &str| -> Result<Option<String>, EvalError> {
+        conn.query_row(
             "SELECT value FROM run_config WHERE key = ?1",
-            params![DATASET_DIR_KEY],
+            params![key],
             |r| r.get(0),
         )
         .optional()
-        .map_err(|e| EvalError::db(&db, e))?;
-    let Some(ds) = dir.map(PathBuf::from).and_then(|d| Dataset::load(&d).ok()) else {
-        return Ok(Vec::new());
+        .map_err(|e| EvalError::db(&db, e))
+    };
+    let recorded = value(DATASET_DIR_KEY)?;
+    let mut candidates = Vec::new();
+    if let Some(rel) = value(DATASET_REL_KEY)? {
+        candidates.push(run_dir.join(rel));
+    }
+    if let Some(abs) = &recorded {
+        candidates.push(PathBuf::from(abs));
+    }
+    let Some(shown) = recorded else {
+        return Ok(Err("the run does not record its dataset".into()));
+    };
+    let want: Option<String> = value("config")?
+        .and_then(|c| serde_json::from_str::<serde_json::Value>(&c).ok())
+        .and_then(|c| {
+            c.get("dataset")
+                .and_then(|d| d.as_str())
+                .map(str::to_string)
+        });
+    let mut why = Vec::new();
+    for dir in candidates {
+        let file = dir.join(step_sim::dataset::INSTANCES_FILE);
+        if !file.is_file() {
+            why.push(format!(
+                "{} has no {}",
+                dir.display(),
+                step_sim::dataset::INSTANCES_FILE
+            ));
+            continue;
+        }
+        if let Some(want) = &want
+            && crate::run::file_hash(&file).ok().as_ref() != Some(want)
+        {
+            why.push(format!(
+                "{} is another dataset (its instances differ)",
+                dir.display()
+            ));
+            continue;
+        }
+        match Dataset::load(&dir) {
+            Ok(ds) => return Ok(Ok(ds)),
+            Err(e) => why.push(e.to_string()),
+        }
+    }
+    Ok(Err(format!(
+        "the run's dataset ({shown}) was not found: {}",
+        why.join("; ")
+    )))
+}
+
+/// One storyboard of the report.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ReportStoryboard {
+    /// The PNG, relative to the run directory.
+    pub image: String,
+    /// The unit, the model and the tasks.
+    pub title: String,
+    /// Each panel, left to right: what it shows, with the action that led to it and its
+    /// `d_T`.
+    pub panels: Vec<String>,
+}
+
+/// The report's storyboards, or why there are none.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ReportStoryboards {
+    /// The storyboards drawn.
+    pub boards: Vec<ReportStoryboard>,
+    /// Why storyboards are missing (the dataset was not found), for the user.
+    pub warning: Option<String>,
+}
+
+/// Each drawn panel's description for the report, left to right: what it shows, the
+/// step that led to it and its `d_T`.
+fn panel_descriptions(truth: bool, plan: &PlanResult, drawn: &[usize]) -> Vec<String> {
+    let mut out = Vec::new();
+    if truth {
+        out.push("ground truth S_k (the true state at the hand-over)".to_string());
+    }
+    for &i in drawn {
+        let d = plan
+            .d_t
+            .get(i)
+            .map(|d| format!(", d_T {d}"))
+            .unwrap_or_default();
+        out.push(match i.checked_sub(1) {
+            None => format!("estimated S_k{d}"),
+            Some(step) => {
+                let action = plan
+                    .steps
+                    .get(step)
+                    .map_or_else(|| "(no step recorded)".to_string(), ToString::to_string);
+                format!("after step {i}, {action}{d}")
+            }
+        });
+    }
+    out
+}
+
+/// Draw storyboards of a few STEP units of the run (at 50 % completion first, then
+/// others) into `RUN/storyboards/` (built aside and renamed into place). Without the
+/// dataset there is nothing to compare with: none, and the warning says why.
+pub fn report_storyboards(run_dir: &Path) -> Result<ReportStoryboards, EvalError> {
+    let db = run_dir.join(RESULTS_DB);
+    let conn = Connection::open(&db).map_err(|e| EvalError::db(&db, e))?;
+    let ds = match find_dataset(run_dir, &conn)? {
+        Ok(ds) => ds,
+        Err(warning) => {
+            return Ok(ReportStoryboards {
+                boards: Vec::new(),
+                warning: Some(format!("no storyboards: {warning}")),
+            });
+        }
     };
     let mut stmt = conn
         .prepare(
@@ -104,13 +261,12 @@ pub fn report_storyboards(run_dir: &Path) -> Result<Vec<(String, String)>, EvalE
         })
         .and_then(|rows| rows.collect())
         .map_err(|e| EvalError::db(&db, e))?;
-    let out_dir = run_dir.join(STORYBOARDS_DIR);
-    std::fs::create_dir_all(&out_dir).map_err(|e| EvalError::io(&out_dir, e))?;
+    let staged = step_sim::outdir::Staged::begin(&run_dir.join(STORYBOARDS_DIR), |_| Ok(()))?;
     let opts = RenderOptions {
         width: 320,
         height: 240,
     };
-    let mut out = Vec::new();
+    let mut boards = Vec::new();
     for (i, (unit, instance, completion, label, plan)) in rows.into_iter().enumerate() {
         let Some(inst) = ds.get(&instance) else {
             continue;
@@ -119,23 +275,31 @@ pub fn report_storyboards(run_dir: &Path) -> Result<Vec<(String, String)>, EvalE
             continue;
         };
         let truth = inst.state(cut(inst.len(), completion)).copied();
-        let Ok((png, skipped)) = storyboard(truth.as_ref(), &plan, &opts) else {
+        let Ok((png, skipped, drawn)) = storyboard_drawn(truth.as_ref(), &plan, &opts) else {
             continue;
         };
         let file = format!("{i}.png");
-        let path = out_dir.join(&file);
+        let path = staged.path().join(&file);
         std::fs::write(&path, png).map_err(|e| EvalError::io(&path, e))?;
-        let mut caption = format!(
+        let mut title = format!(
             "{unit} — {label}; task {} (true: {})",
             plan.task.as_deref().unwrap_or("not estimated"),
             inst.task
         );
         if !skipped.is_empty() {
-            caption.push_str(&format!("; {}", skipped.join("; ")));
+            title.push_str(&format!("; {}", skipped.join("; ")));
         }
-        out.push((format!("{STORYBOARDS_DIR}/{file}"), caption));
+        boards.push(ReportStoryboard {
+            image: format!("{STORYBOARDS_DIR}/{file}"),
+            title,
+            panels: panel_descriptions(truth.is_some(), &plan, &drawn),
+        });
     }
-    Ok(out)
+    staged.commit()?;
+    Ok(ReportStoryboards {
+        boards,
+        warning: None,
+    })
 }
 
 #[cfg(test)]

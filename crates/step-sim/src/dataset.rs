@@ -66,6 +66,9 @@ pub enum DatasetError {
         /// What happened.
         message: String,
     },
+    /// The output directory could not be prepared or put in place.
+    #[error(transparent)]
+    OutDir(#[from] crate::outdir::OutDirError),
     /// A malformed record: `instances.jsonl:17: field actions[3]: ...`.
     #[error("{file}:{line}: field {field}: {message}")]
     Field {

@@ -7,8 +7,11 @@
 //!   canonical layouts for any abstract state;
 //! * [`render`] — a software rasterizer drawing the camera's view as PNG;
 //! * [`operators`] — 19 simulated teleoperators with documented styles and real errors;
-//! * [`dataset`] — generate, load, check and summarise datasets (`docs/DATASET.md`).
+//! * [`dataset`] — generate, load, check and summarise datasets (`docs/DATASET.md`);
+//! * [`outdir`] — output directories and files built aside and renamed into place, so an
+//!   interrupted command leaves nothing in the way of the next.
 pub mod dataset;
 pub mod geometry;
 pub mod operators;
+pub mod outdir;
 pub mod render;

@@ -35,7 +35,7 @@ use std::sync::OnceLock;
 
 use ab_glyph::{Font, FontRef, OutlineCurve};
 use step_world::{ArmMode, Arms, BlockId, Side, State};
-use tiny_skia::{Color, FillRule, Paint, PathBuilder, PixmapPaint, Stroke, Transform};
+use tiny_skia::{Color, FillRule, Paint, PathBuilder, PixmapPaint, Rect, Stroke, Transform};
 
 pub use tiny_skia::Pixmap;
 
@@ -993,7 +993,13 @@ pub fn render_state_png(state: &State, opts: &RenderOptions) -> Result<Vec<u8>, 
     render_png(&layout, state.arms, opts)
 }
 
-/// States side by side, each `opts`-sized with its caption underneath, as one PNG.
+/// Pixels of grey between two panels of a storyboard.
+pub const STORYBOARD_GAP: u32 = 12;
+
+/// States side by side, each `opts`-sized with its caption underneath, separated by a
+/// grey band of [`STORYBOARD_GAP`] pixels, as one PNG. The caption band is at least 28
+/// pixels high, so a caption's capitals are about 14 pixels tall at the image's natural
+/// size.
 pub fn storyboard_png(
     states: &[State],
     labels: &[String],
@@ -1006,9 +1012,13 @@ pub fn storyboard_png(
         });
     }
     check_size(opts)?;
-    let caption_h = (opts.height / 10).max(16);
+    let caption_h = (opts.height / 8).max(28);
     let n = u32::try_from(states.len().max(1)).unwrap_or(1);
-    let (w, h) = (opts.width.saturating_mul(n), opts.height + caption_h);
+    let pitch = opts.width.saturating_add(STORYBOARD_GAP);
+    let (w, h) = (
+        pitch.saturating_mul(n).saturating_sub(STORYBOARD_GAP),
+        opts.height + caption_h,
+    );
     // A storyboard may be wider than one image, within reason.
     if w > 32_768 || h > 8192 {
         return Err(RenderError::BadSize {
@@ -1021,11 +1031,19 @@ pub fn storyboard_png(
         height: h,
     })?;
     board.fill(Color::WHITE);
+    let mut grey = Paint::default();
+    grey.set_color_rgba8(190, 190, 190, 255);
+    for k in 1..n {
+        let x = (pitch * k - STORYBOARD_GAP) as f32;
+        if let Some(r) = Rect::from_xywh(x, 0.0, STORYBOARD_GAP as f32, h as f32) {
+            board.fill_rect(r, &grey, Transform::identity(), None);
+        }
+    }
     let ink = Color::from_rgba8(INK[0], INK[1], INK[2], INK[3]);
     for (k, (state, label)) in states.iter().zip(labels).enumerate() {
         let layout = canonical_layout(state)?;
         let panel = render_rgba(&layout, state.arms, opts)?;
-        let x0 = opts.width as f32 * k as f32;
+        let x0 = pitch as f32 * k as f32;
         board.draw_pixmap(
             x0 as i32,
             0,

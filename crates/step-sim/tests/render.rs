@@ -310,9 +310,24 @@ fn storyboard_puts_states_side_by_side() {
     };
     let states = [goal("Bridge"), goal("Arch")];
     let labels = ["Bridge".to_string(), "Arch".to_string()];
-    let (w, h, _) = decode(&storyboard_png(&states, &labels, &opts).unwrap());
-    assert_eq!(w, 400);
-    assert!(h > 150);
+    let (w, h, rgb) = decode(&storyboard_png(&states, &labels, &opts).unwrap());
+    // Two panels and the grey band between them; a caption band of at least 28 pixels.
+    assert_eq!(w, 400 + step_sim::render::STORYBOARD_GAP);
+    assert!(h >= 150 + 28);
+    let px = |x: u32, y: u32| {
+        let i = ((y * w + x) * 3) as usize;
+        [rgb[i], rgb[i + 1], rgb[i + 2]]
+    };
+    assert_eq!(
+        px(200 + step_sim::render::STORYBOARD_GAP / 2, 10),
+        [190, 190, 190]
+    );
+    // The caption's ink reaches well above a 5-pixel label: count the rows with dark
+    // pixels in the first panel's caption band.
+    let inked_rows = (150..h)
+        .filter(|&y| (0..200).any(|x| px(x, y).iter().all(|&c| c < 100)))
+        .count();
+    assert!(inked_rows >= 10, "caption only {inked_rows} pixels high");
     assert!(matches!(
         storyboard_png(&states, &labels[..1], &opts),
         Err(RenderError::LabelCount {

@@ -27,6 +27,7 @@ use super::{
 };
 use crate::geometry::{Layout, after_step, random_start, to_abstract};
 use crate::operators::{DEFAULT_OPERATORS, Operator, operators};
+use crate::outdir::Staged;
 use crate::render::{RenderOptions, render_png};
 
 /// Attempts per instance before generation gives up.
@@ -138,33 +139,13 @@ pub fn instance_seed(seed: u64, index: usize, attempt: u64) -> u64 {
     splitmix(splitmix(splitmix(seed) ^ index as u64) ^ attempt)
 }
 
-/// Make an empty output directory, or clear a previous dataset in it.
-fn prepare_dir(out: &Path) -> Result<(), DatasetError> {
-    if out.exists() {
-        let mut entries = std::fs::read_dir(out).map_err(|e| DatasetError::io(out, e))?;
-        let empty = entries.next().is_none();
-        if !empty {
-            if !out.join(META_FILE).exists() {
-                return Err(DatasetError::Io {
-                    file: out.display().to_string(),
-                    message: format!(
-                        "not empty and not a dataset (no {META_FILE}); refusing to write into it"
-                    ),
-                });
-            }
-            for f in [META_FILE, INSTANCES_FILE] {
-                let p = out.join(f);
-                if p.exists() {
-                    std::fs::remove_file(&p).map_err(|e| DatasetError::io(&p, e))?;
-                }
-            }
-            let images = out.join("images");
-            if images.exists() {
-                std::fs::remove_dir_all(&images).map_err(|e| DatasetError::io(&images, e))?;
-            }
-        }
+/// A previous dataset (or nothing) at `out` may be replaced; anything else is the user's.
+fn is_dataset(out: &Path) -> Result<(), String> {
+    if out.join(META_FILE).is_file() {
+        Ok(())
+    } else {
+        Err(format!("not empty and not a dataset (no {META_FILE})"))
     }
-    std::fs::create_dir_all(out).map_err(|e| DatasetError::io(out, e))
 }
 
 /// One episode with its layouts, or why the attempt failed.
@@ -312,7 +293,11 @@ fn progress_bar(n: usize, progress: bool) -> ProgressBar {
     bar
 }
 
-/// Generate a dataset into `out` (created, or cleared if it holds a previous dataset).
+/// Generate a dataset into `out` (created, or replaced if it holds a previous dataset).
+///
+/// The dataset is built in a hidden sibling of `out` and renamed into place when
+/// complete ([`crate::outdir`]), so an interrupted run leaves nothing in the way of the
+/// next one.
 ///
 /// Writes `dataset.json`, `instances.jsonl` and (unless `config.images` is false)
 /// `images/<id>/<k>.png`. Same config, same bytes. `progress` shows a bar on a terminal.
@@ -327,13 +312,16 @@ pub fn generate(
         field: "tasks".into(),
         message: e.to_string(),
     })?;
-    prepare_dir(out)?;
+    // Built in a hidden sibling and renamed into place when complete (crate::outdir): a
+    // killed run leaves the previous dataset, or none, never half of one.
+    let staged = Staged::begin(out, is_dataset)?;
+    let dir = staged.path().to_path_buf();
     let ops = operators(config.operators);
     let bar = progress_bar(config.instances, progress);
     let built: Result<Vec<Instance>, DatasetError> = (0..config.instances)
         .into_par_iter()
         .map(|i| {
-            let r = build_instance(config, &tasks, &ops, out, i);
+            let r = build_instance(config, &tasks, &ops, &dir, i);
             bar.inc(1);
             r
         })
@@ -341,7 +329,7 @@ pub fn generate(
     bar.finish_and_clear();
     let instances = built?;
 
-    let path = out.join(INSTANCES_FILE);
+    let path = dir.join(INSTANCES_FILE);
     let file = std::fs::File::create(&path).map_err(|e| DatasetError::io(&path, e))?;
     let mut w = std::io::BufWriter::new(file);
     for inst in &instances {
@@ -405,11 +393,13 @@ pub fn generate(
             height: config.height,
         }),
     };
-    let meta_path = out.join(META_FILE);
+    let meta_path = dir.join(META_FILE);
     let mut text =
         serde_json::to_string_pretty(&meta).map_err(|e| DatasetError::io(&meta_path, e))?;
     text.push('\n');
     std::fs::write(&meta_path, text).map_err(|e| DatasetError::io(&meta_path, e))?;
+    drop(w);
+    staged.commit()?;
     Ok(DatasetSummary {
         dir: out.to_path_buf(),
         instances: instances.len(),
