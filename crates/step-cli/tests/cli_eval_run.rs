@@ -31,8 +31,10 @@ fn setup(dir: &Path, server: &FakeServer) -> (PathBuf, PathBuf) {
     generate(
         &GenerateConfig {
             seed: 4,
-            instances: 10,
-            operators: 3,
+            // Two evaluated instances (operator op01), two in the example pool: a
+            // `--sample` must cover every task, so the dataset is kept this small.
+            instances: 4,
+            operators: 2,
             example_operators: 1,
             images: true,
             width: 96,
@@ -74,8 +76,6 @@ fn eval(ds: &Path, toml: &Path, run: &Path, extra: &[&str]) -> Command {
             "baseline",
             "--completion",
             "50",
-            "--sample",
-            "2",
             "--draws",
             "1",
             "--quiet",

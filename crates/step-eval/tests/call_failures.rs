@@ -22,8 +22,10 @@ fn dataset(dir: &Path) {
     generate(
         &GenerateConfig {
             seed: 1,
-            instances: 10,
-            operators: 3,
+            // Two evaluated instances (operator op01), two in the example pool: a
+            // `--sample` must cover every task, so the dataset is kept this small.
+            instances: 4,
+            operators: 2,
             example_operators: 1,
             images: true,
             width: 96,
@@ -59,7 +61,6 @@ fn config(ds: &Path, run: &Path, toml: &Path) -> EvalConfig {
         models: vec!["fake".into()],
         methods: vec!["baseline".into()],
         completions: vec![30, 70],
-        sample: Some(2),
         draws: 1,
         model_config: Some(toml.to_path_buf()),
         ..EvalConfig::new(ds.to_path_buf(), run.to_path_buf())
@@ -337,7 +338,6 @@ async fn units_not_yet_run_make_the_report_incomplete_per_model_and_method() {
     let cfg = EvalConfig {
         models: vec!["sim".into(), "oracle".into()],
         completions: vec![50],
-        sample: Some(2),
         draws: 1,
         concurrency: 1,
         ..EvalConfig::new(ds.clone(), run.clone())

@@ -22,6 +22,13 @@ async fn a_small_demo_writes_the_report() {
     }
     assert!(md.contains("simulated model"));
     assert!(md.contains("oracle"));
+    // The oracle's table is the upper bound, not a comparison with a baseline it lacks.
+    assert_eq!(
+        md.matches("## Comparison with the baseline").count(),
+        1,
+        "only the simulated model's table compares with the baseline:\n{md}"
+    );
+    assert!(md.contains("## Upper bound: the oracle"), "{md}");
     // The captions of simulated figures link the page on the simulated model, which is
     // written beside the report.
     let run = tmp.path().join("run");

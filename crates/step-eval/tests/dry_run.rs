@@ -14,8 +14,10 @@ fn dataset(dir: &Path) {
     generate(
         &GenerateConfig {
             seed: 3,
-            instances: 10,
-            operators: 3,
+            // Two evaluated instances (operator op01), two in the example pool: a
+            // `--sample` must cover every task, so the dataset is kept this small.
+            instances: 4,
+            operators: 2,
             example_operators: 1,
             images: true,
             width: 96,
@@ -46,7 +48,6 @@ fn config(ds: &Path, run: &Path, toml: &Path, methods: &[&str]) -> EvalConfig {
         models: vec!["fake".into(), "sim".into()],
         methods: methods.iter().map(|m| m.to_string()).collect(),
         completions: vec![50],
-        sample: Some(2),
         draws: 1,
         model_config: Some(toml.to_path_buf()),
         ..EvalConfig::new(ds.to_path_buf(), run.to_path_buf())

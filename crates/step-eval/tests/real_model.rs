@@ -18,8 +18,10 @@ async fn a_profile_runs_through_the_cache_and_counts_bad_answers() {
     generate(
         &GenerateConfig {
             seed: 1,
-            instances: 10,
-            operators: 3,
+            // Two evaluated instances (operator op01), two in the example pool: a
+            // `--sample` must cover every task, so the dataset is kept this small.
+            instances: 4,
+            operators: 2,
             example_operators: 1,
             images: true,
             width: 96,
@@ -42,7 +44,6 @@ async fn a_profile_runs_through_the_cache_and_counts_bad_answers() {
     let config = EvalConfig {
         models: vec!["fake".into()],
         completions: vec![50],
-        sample: Some(2),
         draws: 1,
         model_config: Some(toml),
         ..EvalConfig::new(ds, run.clone())
