@@ -95,14 +95,6 @@ pub struct EvalArgs {
 
 /// `step report` flags.
 #[derive(Debug, clap::Args)]
-#[command(
-    long_about = "Write the report of a `step eval` run into RUN: report.md (printed), \
-report.json, report.html with the plots (RUN/plots/*.png) and storyboards of a few units \
-(RUN/storyboards/*.png: the true hand-over state beside STEP's predicted states), and \
-SIM.md when a table shows the simulated model. The storyboards need the run's dataset, \
-found from any folder and after the run and dataset are moved together; without it the \
-report says so and has none."
-)]
 pub struct ReportArgs {
     /// The run directory of `step eval`.
     pub run: PathBuf,

@@ -48,7 +48,15 @@ enum Command {
     Demo(eval_cmd::DemoArgs),
     /// Evaluate methods on a dataset (resumable); results in RUN/results.sqlite and .jsonl.
     Eval(Box<eval_cmd::EvalArgs>),
-    /// Write RUN/report.md and report.json with the paper's tables.
+    /// Write the report of a run: report.md, report.json and report.html with the paper's
+    /// tables, the plots and the storyboards.
+    ///
+    /// Into RUN: report.md (printed), report.json, report.html with the plots
+    /// (RUN/plots/*.png) and storyboards of a few units (RUN/storyboards/*.png: the true
+    /// hand-over state beside STEP's predicted states), and SIM.md when a table shows the
+    /// simulated model. The storyboards need the run's dataset, which is found from any
+    /// folder and after the run and its dataset are moved together; without it the report
+    /// says so and has none.
     Report(eval_cmd::ReportArgs),
     /// Plan one hand-over with STEP or the baseline (sim, oracle or a real model).
     Plan(Box<plan_cmd::PlanArgs>),

@@ -12,14 +12,19 @@ use std::process::Command;
 /// Flags every command has, which the table does not repeat.
 const COMMON: [&str; 3] = ["help", "version", "verbose"];
 
-fn help(path: &[&str]) -> String {
+/// `step PATH --help` (the long help), or with `short` the one-line-per-option `-h`.
+fn help_as(path: &[&str], short: bool) -> String {
     let out = Command::new(env!("CARGO_BIN_EXE_step"))
         .args(path)
-        .arg("--help")
+        .arg(if short { "-h" } else { "--help" })
         .output()
         .unwrap();
     assert!(out.status.success(), "step {path:?} --help");
     String::from_utf8(out.stdout).unwrap()
+}
+
+fn help(path: &[&str]) -> String {
+    help_as(path, false)
 }
 
 /// The lines of a help section (`Commands:`, `Options:`), up to the next blank line.
@@ -53,7 +58,7 @@ fn flags_in(text: &str) -> BTreeSet<String> {
 
 /// Every leaf subcommand of the binary with its flags.
 fn leaves(path: &mut Vec<&'static str>, out: &mut BTreeMap<String, BTreeSet<String>>) {
-    let text = help(path);
+    let text = help_as(path, true);
     let subs: Vec<&'static str> = section(&text, "Commands:")
         .iter()
         .filter(|l| l.starts_with("  ") && !l.starts_with("   "))
