@@ -53,7 +53,7 @@ fn storyboard_drawn(
         let d = plan
             .d_t
             .get(i)
-            .map(|d| format!(" d_T {d}"))
+            .map(|d| format!(", d_T {d}"))
             .unwrap_or_default();
         let label = if i == 0 {
             format!("estimated S_k{d}")
