@@ -664,7 +664,7 @@ fn note(show: bool, bar: &indicatif::ProgressBar, line: String) {
 pub async fn run_latency(a: &BenchConfig) -> Result<BenchReport, EvalError> {
     use crate::options;
     options::check_instances(a.instances)?;
-    options::check_in_flight("quality-instances", a.quality_instances)?;
+    options::check_instances_named("quality-instances", a.quality_instances)?;
     options::check_in_flight("parallel", a.parallel)?;
     options::check_completion(a.completion)?;
     options::check_rollouts(a.rollouts)?;

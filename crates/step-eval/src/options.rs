@@ -109,6 +109,12 @@ pub fn check_instances(instances: usize) -> Result<(), EvalError> {
     check_count("instances", instances, MAX_INSTANCES)
 }
 
+/// A count of instances under another flag's name (`--quality-instances`):
+/// 1..=[`MAX_INSTANCES`].
+pub fn check_instances_named(name: &str, instances: usize) -> Result<(), EvalError> {
+    check_count(name, instances, MAX_INSTANCES)
+}
+
 /// Things in flight at once (`--parallel`, `--concurrency`): 1..=[`MAX_IN_FLIGHT`].
 pub fn check_in_flight(name: &str, n: usize) -> Result<(), EvalError> {
     check_count(name, n, MAX_IN_FLIGHT)
@@ -131,7 +137,7 @@ fn check_count(name: &str, n: usize, max: usize) -> Result<(), EvalError> {
     if (1..=max).contains(&n) {
         Ok(())
     } else {
-        Err(flag(name, n, format!("{name} run from 1 to {max}")))
+        Err(flag(name, n, format!("the accepted values are 1 to {max}")))
     }
 }
 
