@@ -56,6 +56,10 @@ pub struct BenchLatencyArgs {
     /// Only these modes, comma-separated (default: all; see the table's first column).
     #[arg(long, value_delimiter = ',')]
     pub modes: Vec<String>,
+    /// No progress on stderr (by default: bars on a terminal, and a line per finished
+    /// mode everywhere).
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 /// GPT-4o with prefill (`LatencyProfile::gpt_4o_prefill`), each figure overridable.
@@ -96,7 +100,7 @@ pub fn run_latency_cmd(a: &BenchLatencyArgs) -> Result<i32> {
         modes: chosen_modes(&a.modes)?,
         parallel: a.parallel,
         // Bars on a terminal, a line per finished mode everywhere (step_eval::bench).
-        progress: true,
+        progress: !a.quiet,
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

@@ -361,6 +361,8 @@ fn a_closed_stdout_ends_every_command_quietly() {
                 "1",
                 "--latency-scale",
                 "0.001",
+                // Its progress lines are stderr by design; the pipe must add nothing.
+                "--quiet",
             ],
             0,
         ),
