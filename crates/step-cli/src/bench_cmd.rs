@@ -56,6 +56,10 @@ pub struct BenchLatencyArgs {
     /// Only these modes, comma-separated (default: all; see the table's first column).
     #[arg(long, value_delimiter = ',')]
     pub modes: Vec<String>,
+    /// No progress on stderr (by default: bars on a terminal, and a line per finished
+    /// mode everywhere).
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 /// GPT-4o with prefill (`LatencyProfile::gpt_4o_prefill`), each figure overridable.
@@ -95,7 +99,8 @@ pub fn run_latency_cmd(a: &BenchLatencyArgs) -> Result<i32> {
         rollouts: a.rollouts,
         modes: chosen_modes(&a.modes)?,
         parallel: a.parallel,
-        progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        // Bars on a terminal, a line per finished mode everywhere (step_eval::bench).
+        progress: !a.quiet,
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

@@ -49,7 +49,15 @@ enum Command {
     Demo(eval_cmd::DemoArgs),
     /// Evaluate methods on a dataset (resumable); results in RUN/results.sqlite and .jsonl.
     Eval(Box<eval_cmd::EvalArgs>),
-    /// Write RUN/report.md and report.json with the paper's tables.
+    /// Write the report of a run: report.md, report.json and report.html with the paper's
+    /// tables, the plots and the storyboards.
+    ///
+    /// Into RUN: report.md (printed), report.json, report.html with the plots
+    /// (RUN/plots/*.png) and storyboards of a few units (RUN/storyboards/*.png: the true
+    /// hand-over state beside STEP's predicted states), and SIM.md when a table shows the
+    /// simulated model. The storyboards need the run's dataset, which is found from any
+    /// folder and after the run and its dataset are moved together; without it the report
+    /// says so and has none.
     Report(eval_cmd::ReportArgs),
     /// Plan one hand-over with STEP or the baseline (sim, oracle or a real model).
     Plan(Box<plan_cmd::PlanArgs>),
@@ -113,11 +121,12 @@ fn main() -> ExitCode {
         Command::Render(args) => render_cmd::run(args),
         Command::Serve(args) => serve_cmd::run_serve(args),
         Command::Sim(SimCmd::Serve(args)) => sim_cmd::run_serve(args),
-        Command::Model(ModelCmd::Ping { model, config, n }) => model_cmd::run_ping(
-            model.as_deref(),
-            config.as_deref(),
-            n.unwrap_or_else(|| step_planner::PipelineConfig::default().n),
-        ),
+        Command::Model(ModelCmd::Ping { model, config, n }) => {
+            let n = n.unwrap_or_else(|| step_planner::PipelineConfig::default().n);
+            step_eval::options::check_samples(n)
+                .map_err(anyhow::Error::from)
+                .and_then(|()| model_cmd::run_ping(model.as_deref(), config.as_deref(), n))
+        }
     };
     match result {
         Ok(code) => ExitCode::from(u8::try_from(code).unwrap_or(1)),

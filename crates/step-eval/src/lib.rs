@@ -23,6 +23,9 @@
 //!   with the simulated model standing in for the answers.
 //! * [`lock`] — one `step eval` per run directory (an advisory lock the OS releases when
 //!   the holder dies).
+//! * [`options`] — the one check of the numeric options every command shares
+//!   (completion 1–99, rollouts, draws, instances, in flight, samples, `--sample`), with
+//!   one message each.
 //! * [`plan`] — the result JSON of one planned hand-over (`step plan --json`, `step serve`)
 //!   and the options that shape it.
 //! * [`report`] — `step report`: `report.md`, `report.json`, `report.html` and the
@@ -40,6 +43,7 @@ pub mod estimate;
 pub mod handover;
 pub mod lock;
 pub mod metrics;
+pub mod options;
 pub mod plan;
 pub mod plot;
 pub mod report;
