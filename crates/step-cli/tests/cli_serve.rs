@@ -287,20 +287,30 @@ fn sigterm_lets_the_plan_in_flight_finish_and_refuses_new_ones() {
         .status()
         .unwrap();
     assert!(killed.success());
-    // New plans are refused: the connection (the listener is closed) or a 503.
+    // Once the server has seen the signal (it says it is draining, or has closed its
+    // listener), new plans are refused: the connection, or a 503.
     let t = Instant::now();
-    let refused = loop {
-        match http(
-            &server.addr,
-            "POST",
-            "/v1/plan",
-            Some(&json!({"instance": "0005"})),
-        ) {
-            Err(_) => break true,
-            Ok(a) if a.status == 503 => break true,
-            Ok(_) if t.elapsed() > Duration::from_secs(5) => break false,
-            Ok(_) => std::thread::sleep(Duration::from_millis(20)),
+    loop {
+        match http(&server.addr, "GET", "/healthz", None) {
+            Err(_) => break,
+            Ok(a) if a.json()["status"] == "draining" => break,
+            Ok(_) => {
+                assert!(
+                    t.elapsed() < Duration::from_secs(30),
+                    "SIGTERM was not seen"
+                );
+                std::thread::sleep(Duration::from_millis(10));
+            }
         }
+    }
+    let refused = match http(
+        &server.addr,
+        "POST",
+        "/v1/plan",
+        Some(&json!({"instance": "0005"})),
+    ) {
+        Err(_) => true,
+        Ok(a) => a.status == 503,
     };
     assert!(refused, "a new plan was accepted after SIGTERM");
     let a = in_flight.join().unwrap();
