@@ -166,7 +166,10 @@ pub(crate) fn find_dataset(
             continue;
         }
         if let Some(want) = &want
-            && crate::run::file_hash(&file, step_io::Kind::DatasetLines).ok().as_ref() != Some(want)
+            && crate::run::file_hash(&file, step_io::Kind::DatasetLines)
+                .ok()
+                .as_ref()
+                != Some(want)
         {
             why.push(format!(
                 "{} is another dataset (its instances differ)",

@@ -143,9 +143,7 @@ pub(crate) async fn instance(
         )
     })?;
     let completion = q.completion.unwrap_or(50);
-    if completion > 100 {
-        return Err(ApiError::bad_request("completion: a percentage, 0 to 100"));
-    }
+    step_eval::options::check_completion(completion).map_err(crate::plan::option_error)?;
     let h = step_eval::handover::hand_over(ds, inst, completion)
         .map_err(|e| ApiError::bad_request(e.to_string()))?;
     let steps: Vec<String> = h.actions.iter().map(ToString::to_string).collect();

@@ -164,7 +164,7 @@ pub fn document() -> Value {
                 "operationId": "instance", "summary": "One instance's hand-over at a completion: its steps so far and its image",
                 "parameters": [
                     {"name": "id", "in": "path", "required": true, "schema": {"type": "string"}},
-                    {"name": "completion", "in": "query", "required": false, "schema": {"type": "integer", "minimum": 0, "maximum": 100, "default": 50}}
+                    {"name": "completion", "in": "query", "required": false, "schema": {"type": "integer", "minimum": 1, "maximum": 99, "default": 50}}
                 ],
                 "responses": with(json!({"200": json_ok("a hand-over", json!({"$ref": "#/components/schemas/InstanceHandOver"}))}), errors(&[("400", "a bad completion"), ("404", "no dataset, or no such instance")]))
             }},
@@ -215,10 +215,10 @@ pub fn document() -> Value {
                         "steps": {"description": "the steps so far, `Left: <action> | Right: <action>`", "oneOf": [{"type": "array", "items": {"type": "string"}}, {"type": "string", "description": "one step per line"}]},
                         "image_png_base64": {"type": "string", "contentEncoding": "base64", "description": "the workstation image (PNG)"},
                         "instance": {"type": "string"},
-                        "completion": {"type": "integer", "minimum": 0, "maximum": 100, "default": 50},
+                        "completion": {"type": "integer", "minimum": 1, "maximum": 99, "default": 50},
                         "method": {"type": "string", "default": "step", "description": "see GET /v1/options"},
                         "model": {"type": "string", "description": "sim, oracle or a profile (default: the server's --model)"},
-                        "rollouts": {"type": "integer", "minimum": 0, "maximum": 20, "default": 3},
+                        "rollouts": {"type": "integer", "minimum": 1, "maximum": 20, "default": 3},
                         "schedule": {"type": "string", "default": "concurrent"},
                         "propagation": {"type": "string", "default": "two-step"},
                         "state_text": {"type": "string", "default": "json"},

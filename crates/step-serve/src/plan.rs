@@ -122,6 +122,19 @@ fn decode_image(text: &str, max: usize) -> Result<Vec<u8>, ApiError> {
     Ok(png)
 }
 
+/// A refused option, named as the request's field (the same check and words as the CLI's
+/// flags, [`step_eval::options`]).
+pub(crate) fn option_error(e: step_eval::EvalError) -> ApiError {
+    match e {
+        step_eval::EvalError::Flag {
+            flag,
+            value,
+            message,
+        } => ApiError::bad_request(format!("{flag}: {value}: {message}")),
+        other => ApiError::bad_request(other.to_string()),
+    }
+}
+
 fn parse_steps(steps: &Steps, max: usize) -> Result<Vec<StepAction>, ApiError> {
     let lines: Vec<&str> = match steps {
         Steps::List(v) => v.iter().map(String::as_str).collect(),
@@ -173,12 +186,7 @@ impl AppState {
             )?,
             seed: req.seed.unwrap_or(defaults.seed),
         };
-        if options.rollouts > 20 {
-            return Err(ApiError::bad_request(format!(
-                "rollouts: {} is more than 20",
-                options.rollouts
-            )));
-        }
+        step_eval::options::check_rollouts(options.rollouts).map_err(option_error)?;
         let model_name = req
             .model
             .clone()
@@ -195,9 +203,7 @@ impl AppState {
         let hand_over = match (&req.instance, &req.steps, &req.image_png_base64) {
             (Some(id), None, None) => {
                 let completion = req.completion.unwrap_or(50);
-                if completion > 100 {
-                    return Err(ApiError::bad_request("completion: a percentage, 0 to 100"));
-                }
+                step_eval::options::check_completion(completion).map_err(option_error)?;
                 self.instance_hand_over(id, completion, model_name == "oracle")?
             }
             (Some(_), _, _) => {

@@ -151,7 +151,29 @@ async fn bad_requests_are_400_with_the_field_named() {
     let (app, _) = app_of(config(dir.path()));
     let id = first_instance(&app).await;
     let good = hand_over_body(&app, &id).await;
+    // A PNG cut in half: its header is fine, its data is not, and it must be refused before
+    // any model sees it.
+    let truncated = {
+        use base64::Engine as _;
+        let b64 = base64::engine::general_purpose::STANDARD;
+        let png = b64
+            .decode(good["image_png_base64"].as_str().unwrap())
+            .unwrap();
+        b64.encode(&png[..png.len() / 2])
+    };
     let cases: Vec<(Value, &str)> = vec![
+        (
+            json!({"steps": good["steps"], "image_png_base64": good["image_png_base64"], "rollouts": 0}),
+            "rollouts: 0: rollouts run from 1 to 20",
+        ),
+        (
+            json!({"instance": id, "completion": 100}),
+            "completion: 100: a completion is a percentage in 1..=99",
+        ),
+        (
+            json!({"steps": good["steps"], "image_png_base64": truncated}),
+            "image",
+        ),
         (
             json!({"steps": ["Left: Fly | Right: Idle"], "image_png_base64": good["image_png_base64"]}),
             "steps[0]",
