@@ -252,6 +252,53 @@ fn the_service_answers_exactly_what_step_plan_json_prints() {
     assert!(!a.json()["result"]["steps"].as_array().unwrap().is_empty());
 }
 
+/// The README's Python example, run as it stands (its address replaced by the test
+/// server's) with `requests` (installed by `.ci/run`): it streams a plan and prints each
+/// final step and the plan.
+#[test]
+fn the_readme_python_example_streams_a_plan() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("ds");
+    dataset(&ds);
+    let server = Server::start(&ds, &[]);
+    let readme =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../README.md"))
+            .unwrap();
+    let script: String = readme
+        .split("```python\n")
+        .nth(1)
+        .and_then(|r| r.split("```").next())
+        .unwrap_or_else(|| panic!("no Python example in the README"))
+        .to_string();
+    assert!(script.contains("http://127.0.0.1:8780"), "{script}");
+    let script = script.replace("http://127.0.0.1:8780", &format!("http://{}", server.addr));
+    let out = Command::new("python3")
+        .arg("-c")
+        .arg(&script)
+        .current_dir(dir.path())
+        .output()
+        .expect("python3 runs (with requests: pip install requests)");
+    assert!(
+        out.status.success(),
+        "the README's Python example failed:\n{}",
+        text(&out.stderr)
+    );
+    let printed = text(&out.stdout);
+    let plan = printed
+        .lines()
+        .find(|l| l.starts_with("plan: "))
+        .unwrap_or_else(|| panic!("no plan line in {printed}"));
+    // Every streamed step line comes before the plan, numbered from 0.
+    let steps: Vec<&str> = printed
+        .lines()
+        .take_while(|l| !l.starts_with("plan: "))
+        .collect();
+    for (i, l) in steps.iter().enumerate() {
+        assert!(l.starts_with(&format!("{i} ")), "{l:?} in {printed}");
+    }
+    assert!(plan.contains("cost: 0"), "{plan}");
+}
+
 #[test]
 fn sigterm_lets_the_plan_in_flight_finish_and_refuses_new_ones() {
     let tmp = tempfile::tempdir().unwrap();
