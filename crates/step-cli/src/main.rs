@@ -19,6 +19,7 @@ mod output;
 mod plan_cmd;
 mod render_cmd;
 mod serve_cmd;
+mod signals;
 mod sim_cmd;
 
 /// STEP: state-aware task estimation and planning for human-robot hand-overs.

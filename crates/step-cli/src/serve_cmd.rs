@@ -188,7 +188,7 @@ pub fn run_serve(a: &ServeCmdArgs) -> Result<i32> {
             state.config().default_model
         )?;
         out.flush()?;
-        shutdown_signal().await;
+        crate::signals::shutdown_signal().await;
         state.drain();
         let _ = stop_tx.send(());
         eprintln!(
@@ -265,27 +265,4 @@ pub fn run_bench(a: &BenchServeArgs) -> Result<i32> {
         println!("target: ≥ 200 plans/s at p99 < 50 ms (sim, 2 cores, release build)");
     }
     Ok(if r.errors == 0 { 0 } else { 1 })
-}
-
-/// Ctrl-C, or SIGTERM where there is one.
-async fn shutdown_signal() {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{SignalKind, signal};
-        match signal(SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = tokio::signal::ctrl_c() => {}
-                    _ = term.recv() => {}
-                }
-            }
-            Err(_) => {
-                let _ = tokio::signal::ctrl_c().await;
-            }
-        }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = tokio::signal::ctrl_c().await;
-    }
 }

@@ -55,31 +55,8 @@ pub fn run_serve(a: &SimServeArgs) -> Result<i32> {
             a.scenes.display()
         )?;
         out.flush()?;
-        shutdown_signal().await;
+        crate::signals::shutdown_signal().await;
         server.stop().await.context("stopping the server")?;
         Ok(0)
     })
-}
-
-/// Ctrl-C, or SIGTERM where there is one.
-async fn shutdown_signal() {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{SignalKind, signal};
-        match signal(SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = tokio::signal::ctrl_c() => {}
-                    _ = term.recv() => {}
-                }
-            }
-            Err(_) => {
-                let _ = tokio::signal::ctrl_c().await;
-            }
-        }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = tokio::signal::ctrl_c().await;
-    }
 }

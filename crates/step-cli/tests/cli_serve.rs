@@ -340,7 +340,14 @@ fn sigterm_lets_the_plan_in_flight_finish_and_refuses_new_ones() {
     loop {
         match http(&server.addr, "GET", "/healthz", None) {
             Err(_) => break,
-            Ok(a) if a.json()["status"] == "draining" => break,
+            // A connection the closing server accepted but did not answer (an empty or
+            // cut body) has seen the signal too.
+            Ok(a)
+                if serde_json::from_str::<Value>(&a.body)
+                    .map_or(true, |v| v["status"] == "draining") =>
+            {
+                break;
+            }
             Ok(_) => {
                 assert!(
                     t.elapsed() < Duration::from_secs(30),

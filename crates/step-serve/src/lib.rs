@@ -46,8 +46,6 @@ mod plan;
 
 use std::collections::BTreeMap;
 use std::fmt;
-use std::future::Future;
-use std::io;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -62,7 +60,6 @@ use step_llm::{ChatModel, StepConfig};
 use step_planner::{ExamplePool, SceneIndex};
 use step_sim::dataset::Dataset;
 use step_world::TaskSet;
-use tokio::net::TcpListener;
 use tokio::sync::Semaphore;
 
 pub use error::ApiError;
@@ -328,13 +325,6 @@ async fn guard(State(state): State<Arc<AppState>>, req: Request, next: Next) -> 
 }
 
 /// Serves `router` on `listener` until `shutdown` resolves, then stops accepting
-/// connections and waits for the requests in flight (streams included) to finish.
-pub async fn serve(
-    listener: TcpListener,
-    router: Router,
-    shutdown: impl Future<Output = ()> + Send + 'static,
-) -> io::Result<()> {
-    axum::serve(listener, router)
-        .with_graceful_shutdown(shutdown)
-        .await
-}
+/// connections and waits for the requests in flight (streams included) to finish (the
+/// model server's [`step_llm::serve::serve`], one way of serving for both).
+pub use step_llm::serve::serve;

@@ -220,15 +220,7 @@ impl Pipeline {
         let message = self
             .prompts
             .render("action_prediction.j2", &ctx, &BTreeMap::new())?;
-        let parse = |raw: &str| {
-            let steps = parse_actions(raw)?;
-            if steps.is_empty() {
-                return Err(ParseError::Empty {
-                    raw: raw.to_string(),
-                });
-            }
-            Ok(steps)
-        };
+        let parse = parse_plan;
         Ok(self
             .ask(Ask {
                 stage: stage::ACTION_PREDICTION,
@@ -262,15 +254,7 @@ impl Pipeline {
         let message = self
             .prompts
             .render("action_correction.j2", &ctx, &BTreeMap::new())?;
-        let parse = |raw: &str| {
-            let steps = parse_actions(raw)?;
-            if steps.is_empty() {
-                return Err(ParseError::Empty {
-                    raw: raw.to_string(),
-                });
-            }
-            Ok(steps)
-        };
+        let parse = parse_plan;
         Ok(self
             .ask(Ask {
                 stage: stage::ACTION_CORRECTION,
@@ -631,4 +615,15 @@ fn changed_lines(from: &State, to: &State) -> String {
         .map(|(a, _)| a)
         .collect::<Vec<_>>()
         .join("; ")
+}
+
+/// A predicted plan: at least one step (an empty list is not an answer).
+fn parse_plan(raw: &str) -> Result<Vec<StepAction>, ParseError> {
+    let steps = parse_actions(raw)?;
+    if steps.is_empty() {
+        return Err(ParseError::Empty {
+            raw: raw.to_string(),
+        });
+    }
+    Ok(steps)
 }
