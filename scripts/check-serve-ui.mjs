@@ -143,7 +143,6 @@ async function runInstance(option) {
   if (!r1.stages.some((s) => s.includes("task estimated")) || !r1.stages.some((s) => s.includes("state estimated"))) fail("run 1: stages " + r1.stages);
   if (!r1.stages.some((s) => s.includes("rollout 1"))) fail("run 1: no rollout stage: " + r1.stages);
   if (!(r1.firstStepAt < r1.doneAt)) fail(`run 1: the first step (${r1.firstStepAt} ms) did not arrive before done (${r1.doneAt} ms)`);
-  if (!stepWhileRunning) fail("run 1: no step was on screen while the plan was still running (no streamed update seen)");
   // The estimated state, rendered beside the camera image; a state the model got wrong
   // enough to break a rule cannot be drawn, and the page says which rule instead.
   await waitFor(`(() => { const i = document.getElementById("estimated"); return (i.dataset.rendered === "1" && i.complete && i.naturalWidth > 0) || i.dataset.rendered === "error"; })()`, "the estimated state beside the camera image");
@@ -157,16 +156,24 @@ async function runInstance(option) {
   if (!/simulated model/.test(r1.label)) fail("run 1: label " + r1.label);
   const withParams = r1.rows.filter((r) => r[2] !== "–" || r[3] !== "–").length;
   if (!withParams) fail("run 1: no step shows assistance parameters: " + JSON.stringify(r1.rows));
-  return { instance, r1, estimated, board, withParams, stagesWhileRunning };
+  return { instance, r1, estimated, board, withParams, stagesWhileRunning, stepWhileRunning };
 }
+// A step is streamed once it is final (before the first minimum of d_T so far); a plan
+// whose steps only become final as its last rollout ends shows them with `done`, so the
+// streamed update is looked for over the instances too.
 let run1 = null;
+let streamed = null;
 const options = await evaluate(`document.getElementById("instance").options.length`);
 for (let option = 1; option < Math.min(options, 6); option++) {
   run1 = await runInstance(option);
-  if (run1.board.includes("1") && run1.estimated === "rendered") break;
-  console.error(`check-serve-ui: instance ${run1.instance}: the estimated state breaks a rule (${run1.estimated}); trying the next`);
+  if (run1.stepWhileRunning && !streamed) streamed = run1.instance;
+  if (run1.board.includes("1") && run1.estimated === "rendered" && streamed) break;
+  if (!run1.stepWhileRunning) console.error(`check-serve-ui: instance ${run1.instance}: its steps became final only as the plan ended; trying the next`);
+  else console.error(`check-serve-ui: instance ${run1.instance}: the estimated state breaks a rule (${run1.estimated}); trying the next`);
 }
 if (!run1.board.includes("1")) fail("run 1: no predicted state was drawn in five instances");
+if (!streamed) fail("run 1: in five instances, no step was on screen while its plan was still running (no streamed update seen)");
+console.error(`check-serve-ui: streamed steps seen on screen while running (instance ${streamed})`);
 const { instance, r1, estimated, board, withParams, stagesWhileRunning } = run1;
 if (shot) {
   const png = await send("Page.captureScreenshot", { format: "png", captureBeyondViewport: true });
