@@ -169,3 +169,46 @@ async fn the_baseline_and_the_oracle_report_their_steps_too() {
     );
     assert!(!r.steps.is_empty());
 }
+
+/// `hybrid` reports its perception stages and every step of its symbolic plan, with the
+/// plan's parameters and states, exactly as the result has them.
+#[tokio::test]
+async fn hybrid_reports_its_stages_and_every_step() {
+    let ts = tasks();
+    let mut planned = 0;
+    for (name, k) in CASES {
+        let (h, _) = case(&ts, name, k);
+        let (p, _) = pipeline(sim(0, SimProfile::default()), PipelineConfig::default());
+        let (sink, log) = recording(Instant::now());
+        let r = Planner::Llm(p)
+            .run_with_events(Method::Hybrid, &h, &sink)
+            .await
+            .unwrap();
+        let log = log.lock().unwrap().clone();
+        let names: Vec<&str> = log.iter().map(|(_, e)| e.name()).collect();
+        assert!(names.contains(&"task_estimated"), "{name}: {names:?}");
+        assert!(names.contains(&"state_estimated"), "{name}: {names:?}");
+        let steps: Vec<_> = log
+            .iter()
+            .filter_map(|(_, e)| match e {
+                PlanEvent::Step {
+                    index,
+                    step,
+                    params,
+                    state,
+                    ..
+                } => Some((*index, *step, *params, *state)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(steps.len(), r.steps.len(), "{name}");
+        for (i, (index, step, params, state)) in steps.into_iter().enumerate() {
+            assert_eq!(index, i);
+            assert_eq!(step, r.steps[i]);
+            assert_eq!(params, r.params[i]);
+            assert_eq!(state, r.states.get(i + 1).copied());
+        }
+        planned += usize::from(!r.steps.is_empty());
+    }
+    assert!(planned > 0, "no hybrid plan among the cases");
+}

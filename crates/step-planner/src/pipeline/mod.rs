@@ -308,10 +308,13 @@ impl Pipeline {
         check_png(&h.image_png)?;
         let mut out = self.empty_result("hybrid");
         let (task, state) = if self.config.schedule == Schedule::Sequential {
-            let task = self.estimate_task(h).await;
-            (task, self.estimate_state(h).await)
+            let task = self.estimate_task_reported(h).await;
+            (task, self.estimate_state_reported(h).await)
         } else {
-            tokio::join!(self.estimate_task(h), self.estimate_state(h))
+            tokio::join!(
+                self.estimate_task_reported(h),
+                self.estimate_state_reported(h)
+            )
         };
         let (task, mut f1) = task?;
         let (state, mut f2) = state?;
@@ -328,6 +331,18 @@ impl Pipeline {
                 out.params = plan.params.iter().copied().map(Some).collect();
                 out.steps = plan.steps;
                 out.states = plan.states;
+                // The symbolic plan is final at once: every step is reported together.
+                for (index, step) in out.steps.iter().enumerate() {
+                    let after = out.states.get(index + 1).copied();
+                    self.emit(|| PlanEvent::Step {
+                        index,
+                        step: *step,
+                        params: out.params.get(index).copied().flatten(),
+                        flagged: false,
+                        state: after,
+                        d_t: after.map(|a| task.distance(&a)),
+                    });
+                }
             }
             Err(e) => out.failures.push(StageFailure {
                 stage: crate::config::stage::SYMBOLIC_PLANNING.to_string(),
