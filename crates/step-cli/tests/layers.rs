@@ -1,9 +1,10 @@
-//! The layers' dependencies point one way (STYLE.md): io → world → sim → llm → planner →
-//! eval → serve → cli. A crate may depend only on the workspace crates listed for it here.
+//! The layers' dependencies point one way (STYLE.md): io → world → scenario → sim → llm →
+//! planner → eval → serve → cli. A crate may depend only on the workspace crates listed for it here.
 //! `step-io` (the one way a file is read) is the lowest layer and depends on nothing of
 //! the workspace. `step-pddl` sits at the world layer beside `step-world` and depends on
 //! no workspace crate but `step-io` (its cross-check uses `step-world` and `step-sim` as
-//! dev-dependencies only).
+//! dev-dependencies only). `step-scenario`, the scenario boundary, sits above both worlds
+//! and below everything that plans, simulates or evaluates.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -14,17 +15,27 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("step-io", &[]),
     ("step-world", &["step-io"]),
     ("step-pddl", &["step-io"]),
-    ("step-sim", &["step-io", "step-world"]),
+    ("step-scenario", &["step-io", "step-world", "step-pddl"]),
+    ("step-sim", &["step-io", "step-world", "step-pddl", "step-scenario"]),
     ("step-llm", &["step-io"]),
     (
         "step-planner",
-        &["step-io", "step-world", "step-sim", "step-llm"],
+        &[
+            "step-io",
+            "step-world",
+            "step-pddl",
+            "step-scenario",
+            "step-sim",
+            "step-llm",
+        ],
     ),
     (
         "step-eval",
         &[
             "step-io",
             "step-world",
+            "step-pddl",
+            "step-scenario",
             "step-sim",
             "step-llm",
             "step-planner",
@@ -35,6 +46,8 @@ const ALLOWED: &[(&str, &[&str])] = &[
         &[
             "step-io",
             "step-world",
+            "step-pddl",
+            "step-scenario",
             "step-sim",
             "step-llm",
             "step-planner",
@@ -46,6 +59,8 @@ const ALLOWED: &[(&str, &[&str])] = &[
         &[
             "step-io",
             "step-world",
+            "step-pddl",
+            "step-scenario",
             "step-sim",
             "step-llm",
             "step-planner",

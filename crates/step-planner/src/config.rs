@@ -4,7 +4,7 @@
 //! is named in [`crate::PlanResult::options`].
 
 use serde::Serialize;
-use step_world::State;
+use step_scenario::Scenario;
 
 use crate::text_enum;
 
@@ -85,7 +85,7 @@ pub enum StateText {
     /// JSON schema where the endpoint supports it.
     #[default]
     Json,
-    /// **\[ext\]** [`State::to_compact`]: one line per block, about a third of the
+    /// **\[ext\]** [`step_scenario::Scenario::state_compact`]: one line per object, about a third of the
     /// tokens of the pretty JSON. Answers are plain text (no JSON schema), so an
     /// endpoint's structured-output guarantee is given up for the shorter answer.
     Compact,
@@ -95,10 +95,10 @@ text_enum!(StateText, "state text", { Json => "json", Compact => "compact" });
 
 impl StateText {
     /// `state` written in this form.
-    pub fn render(self, state: &State) -> String {
+    pub fn render<S: Scenario>(self, scn: &S, state: &S::State) -> String {
         match self {
-            StateText::Json => state.to_json_pretty(),
-            StateText::Compact => state.to_compact(),
+            StateText::Json => scn.state_json(state),
+            StateText::Compact => scn.state_compact(state),
         }
     }
 }

@@ -19,6 +19,7 @@ use std::fmt;
 use std::sync::Arc;
 
 use serde::Serialize;
+use step_scenario::Scenario;
 use step_world::{AssistanceParams, State, StepAction};
 
 use crate::result::{RolloutTrace, StageFailure};
@@ -26,7 +27,7 @@ use crate::result::{RolloutTrace, StageFailure};
 /// One event of a forming plan.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
-pub enum PlanEvent {
+pub enum PlanEvent<St = State, Sp = StepAction, P = AssistanceParams> {
     /// Task estimation finished (`task` is None if it failed; the failures say why).
     TaskEstimated {
         /// The estimated (or given) task.
@@ -37,7 +38,7 @@ pub enum PlanEvent {
     /// State estimation finished (STEP only).
     StateEstimated {
         /// The estimated (or given) current state `S_k`.
-        state: Option<State>,
+        state: Option<St>,
         /// The stage's failures, if any.
         failures: Vec<StageFailure>,
     },
@@ -46,27 +47,27 @@ pub enum PlanEvent {
         /// The rollout's index, from 0.
         index: usize,
         /// Its trace, as it appears in [`crate::PlanResult::rollouts`].
-        trace: RolloutTrace,
+        trace: RolloutTrace<St, Sp>,
     },
     /// A step of the plan is final.
     Step {
         /// Its index in [`crate::PlanResult::steps`].
         index: usize,
         /// The step.
-        step: StepAction,
+        step: Sp,
         /// Its assistance parameters (None for the baseline, or when no outcome of the
         /// step reaches its predicted state).
-        params: Option<AssistanceParams>,
+        params: Option<P>,
         /// Whether it is flagged (a predicted state no outcome reaches).
         flagged: bool,
         /// The predicted state after it (None for the baseline).
-        state: Option<State>,
+        state: Option<St>,
         /// `d_T` of that state.
         d_t: Option<u32>,
     },
 }
 
-impl PlanEvent {
+impl<St, Sp, P> PlanEvent<St, Sp, P> {
     /// The event's name (its `event` tag).
     pub fn name(&self) -> &'static str {
         match self {
@@ -79,21 +80,36 @@ impl PlanEvent {
 }
 
 /// Where a planner reports its [`PlanEvent`]s. Cheap to clone.
-#[derive(Clone)]
-pub struct PlanEvents(Arc<dyn Fn(PlanEvent) + Send + Sync>);
+#[allow(clippy::type_complexity)]
+pub struct PlanEvents<St = State, Sp = StepAction, P = AssistanceParams>(
+    Arc<dyn Fn(PlanEvent<St, Sp, P>) + Send + Sync>,
+);
 
-impl PlanEvents {
+/// The event of scenario `S`.
+pub type PlanEventOf<S> =
+    PlanEvent<<S as Scenario>::State, <S as Scenario>::Step, <S as Scenario>::Params>;
+/// The event sink of scenario `S`.
+pub type PlanEventsOf<S> =
+    PlanEvents<<S as Scenario>::State, <S as Scenario>::Step, <S as Scenario>::Params>;
+
+impl<St, Sp, P> Clone for PlanEvents<St, Sp, P> {
+    fn clone(&self) -> Self {
+        Self(Arc::clone(&self.0))
+    }
+}
+
+impl<St, Sp, P> PlanEvents<St, Sp, P> {
     /// A sink that calls `f` with every event (it must not block).
-    pub fn new(f: impl Fn(PlanEvent) + Send + Sync + 'static) -> Self {
+    pub fn new(f: impl Fn(PlanEvent<St, Sp, P>) + Send + Sync + 'static) -> Self {
         Self(Arc::new(f))
     }
 
-    pub(crate) fn emit(&self, event: PlanEvent) {
+    pub(crate) fn emit(&self, event: PlanEvent<St, Sp, P>) {
         (self.0)(event);
     }
 }
 
-impl fmt::Debug for PlanEvents {
+impl<St, Sp, P> fmt::Debug for PlanEvents<St, Sp, P> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str("PlanEvents(..)")
     }

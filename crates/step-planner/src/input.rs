@@ -3,6 +3,8 @@
 use serde::{Deserialize, Serialize};
 use step_world::{State, StepAction};
 
+use step_scenario::Scenario;
+
 /// The hand-over: the operator's actions `A_1 .. A_k` and one image `I_k` — everything a
 /// model may see of it.
 ///
@@ -12,22 +14,31 @@ use step_world::{State, StepAction};
 /// task names the action-prediction examples, a given state is propagated), exactly as
 /// it would see the estimated ones. Nothing else about the instance — its true task,
 /// its later steps or states — reaches the planner.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct HandOver {
+#[derive(Debug, Clone, PartialEq)]
+pub struct HandOver<St = State, Sp = StepAction> {
     /// `A_1 .. A_k`.
-    pub actions: Vec<StepAction>,
+    pub actions: Vec<Sp>,
     /// `I_k`, PNG bytes.
     pub image_png: Vec<u8>,
     /// The task to use instead of estimating it (ablation, oracle).
     pub given_task: Option<String>,
     /// The current state to use instead of estimating it (ablation, oracle), with the
     /// arms' modes.
-    pub given_state: Option<State>,
+    pub given_state: Option<St>,
 }
 
-impl HandOver {
+/// The hand-over of scenario `S`.
+pub type HandOverOf<S> = HandOver<<S as Scenario>::State, <S as Scenario>::Step>;
+
+impl<St, Sp> Default for HandOver<St, Sp> {
+    fn default() -> Self {
+        Self::new(Vec::new(), Vec::new())
+    }
+}
+
+impl<St, Sp> HandOver<St, Sp> {
     /// A hand-over of `actions` and the image `image_png`, nothing given.
-    pub fn new(actions: Vec<StepAction>, image_png: Vec<u8>) -> Self {
+    pub fn new(actions: Vec<Sp>, image_png: Vec<u8>) -> Self {
         Self {
             actions,
             image_png,
@@ -39,35 +50,35 @@ impl HandOver {
 
 /// One in-context example from the example pool: a recorded instance cut at `k`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Example {
+pub struct Example<St = State, Sp = StepAction> {
     /// An identifier (for records).
     pub id: String,
     /// The task.
     pub task: String,
     /// The performed actions `A_1 .. A_k`.
-    pub actions: Vec<StepAction>,
+    pub actions: Vec<Sp>,
     /// `I_k`, PNG bytes.
     #[serde(skip)]
     pub image_png: Vec<u8>,
     /// `S_0 .. S_n`.
-    pub states: Vec<State>,
+    pub states: Vec<St>,
     /// The future actions `A_{k+1} .. A_n`.
-    pub remaining: Vec<StepAction>,
+    pub remaining: Vec<Sp>,
 }
 
-impl Example {
+impl<St: Clone, Sp: Clone> Example<St, Sp> {
     /// `S_k`, the state shown in the image.
-    pub fn current_state(&self) -> Option<&State> {
+    pub fn current_state(&self) -> Option<&St> {
         self.states.get(self.actions.len())
     }
 
     /// The transition `(A_1..A_{j-1}, S_{j-1}, A_j, S_j)` for the first future action
     /// `j = k + 1`, used as the state-propagation example.
-    pub fn first_transition(&self) -> Option<(Vec<StepAction>, State, StepAction, State)> {
+    pub fn first_transition(&self) -> Option<(Vec<Sp>, St, Sp, St)> {
         let k = self.actions.len();
-        let step = *self.remaining.first()?;
-        let before = *self.states.get(k)?;
-        let after = *self.states.get(k + 1)?;
+        let step = self.remaining.first()?.clone();
+        let before = self.states.get(k)?.clone();
+        let after = self.states.get(k + 1)?.clone();
         Some((self.actions.clone(), before, step, after))
     }
 }
@@ -84,21 +95,34 @@ impl Example {
 /// The pool is the caller's (SPEC §3: disjoint from evaluated instances by operator);
 /// the rule depends only on the pool and the task, never on the query instance, so the
 /// example part of every prompt is fixed per task (prompt-cache friendly).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct ExamplePool {
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExamplePool<St = State, Sp = StepAction> {
     /// The examples, in pool order.
-    pub examples: Vec<Example>,
+    pub examples: Vec<Example<St, Sp>>,
 }
 
-impl ExamplePool {
+/// The example pool of scenario `S`.
+pub type ExamplePoolOf<S> = ExamplePool<<S as Scenario>::State, <S as Scenario>::Step>;
+/// An example of scenario `S`.
+pub type ExampleOf<S> = Example<<S as Scenario>::State, <S as Scenario>::Step>;
+
+impl<St, Sp> Default for ExamplePool<St, Sp> {
+    fn default() -> Self {
+        Self {
+            examples: Vec::new(),
+        }
+    }
+}
+
+impl<St: Clone, Sp: Clone> ExamplePool<St, Sp> {
     /// A pool from examples in pool order.
-    pub fn new(examples: Vec<Example>) -> Self {
+    pub fn new(examples: Vec<Example<St, Sp>>) -> Self {
         Self { examples }
     }
 
     /// Examples for task estimation: round-robin over `task_order`, at most `n`.
-    pub fn for_task_estimation(&self, task_order: &[&str], n: usize) -> Vec<&Example> {
-        let per_task: Vec<Vec<&Example>> = task_order
+    pub fn for_task_estimation(&self, task_order: &[&str], n: usize) -> Vec<&Example<St, Sp>> {
+        let per_task: Vec<Vec<&Example<St, Sp>>> = task_order
             .iter()
             .map(|t| {
                 self.examples
@@ -123,7 +147,7 @@ impl ExamplePool {
     }
 
     /// The first `n` examples of `task`.
-    pub fn for_task(&self, task: &str, n: usize) -> Vec<&Example> {
+    pub fn for_task(&self, task: &str, n: usize) -> Vec<&Example<St, Sp>> {
         self.examples
             .iter()
             .filter(|e| same_task(&e.task, task))
@@ -132,7 +156,7 @@ impl ExamplePool {
     }
 
     /// The first `n` examples that have a current state (for state generation).
-    pub fn for_state(&self, n: usize) -> Vec<&Example> {
+    pub fn for_state(&self, n: usize) -> Vec<&Example<St, Sp>> {
         self.examples
             .iter()
             .filter(|e| e.current_state().is_some())

@@ -36,7 +36,6 @@
 //! re-asks is a [`StageFailure`] in it, never a default.
 
 mod config;
-pub mod describe;
 mod error;
 pub mod events;
 mod input;
@@ -50,6 +49,9 @@ mod result;
 pub mod rollout;
 pub mod sim;
 pub mod stream;
+
+/// The block world's texts of states and changes (moved to `step-scenario`).
+pub use step_scenario::describe;
 
 pub use config::{
     DEFAULT_MAX_TOKENS, PipelineConfig, Propagation, Schedule, StateEstimation, StateText, stage,

@@ -24,14 +24,14 @@
 //! * **Option choice** **\[ext\]** (rule-guided propagation): one number from 1 to the
 //!   number of options, optionally written `Option 2`, `2.` or `**2**`.
 
-use step_world::{Arms, State, StepAction, TaskSet};
+use step_scenario::Scenario;
 
 use crate::config::StateText;
 
 use crate::error::ParseError;
 
 /// The canonical task name the answer names.
-pub fn parse_task(tasks: &TaskSet, raw: &str) -> Result<String, ParseError> {
+pub fn parse_task<S: Scenario>(scn: &S, raw: &str) -> Result<String, ParseError> {
     let clean = |s: &str| -> String {
         let mut t = s.trim();
         for p in ["task:", "Task:", "TASK:", "the task is", "The task is"] {
@@ -53,8 +53,8 @@ pub fn parse_task(tasks: &TaskSet, raw: &str) -> Result<String, ParseError> {
         ),
     ];
     for c in &candidates {
-        if let Ok(t) = tasks.get(c) {
-            return Ok(t.name.clone());
+        if let Ok(t) = scn.find_task(c) {
+            return Ok(scn.task_name(t).to_string());
         }
     }
     if raw.trim().is_empty() {
@@ -62,7 +62,7 @@ pub fn parse_task(tasks: &TaskSet, raw: &str) -> Result<String, ParseError> {
             raw: raw.to_string(),
         });
     }
-    let message = match tasks.get(&candidates[0]) {
+    let message = match scn.find_task(&candidates[0]) {
         Err(e) => e.to_string(),
         Ok(_) => String::new(),
     };
@@ -114,56 +114,50 @@ pub fn extract_json(raw: &str) -> Option<&str> {
     None
 }
 
-/// The state an answer gives, with the arms' modes implied by `history`.
-pub fn parse_state(raw: &str, history: &[StepAction]) -> Result<State, ParseError> {
+/// The state an answer gives, with the hidden part (the arms) implied by `history`.
+pub fn parse_state<S: Scenario>(
+    scn: &S,
+    raw: &str,
+    history: &[S::Step],
+) -> Result<S::State, ParseError> {
     let json = extract_json(raw).ok_or_else(|| ParseError::NoJson {
         raw: raw.to_string(),
     })?;
-    let state = State::from_json(json).map_err(|e| ParseError::BadState {
-        message: e.to_string(),
-        raw: raw.to_string(),
-    })?;
-    Ok(state.with_arms(Arms::after(history)))
+    scn.read_state_json(json, history)
+        .map_err(|e| ParseError::BadState {
+            message: e.to_string(),
+            raw: raw.to_string(),
+        })
 }
 
 /// The state an answer gives in the form `text`, with the arms' modes implied by
 /// `history`.
-pub fn parse_state_as(
+pub fn parse_state_as<S: Scenario>(
+    scn: &S,
     raw: &str,
-    history: &[StepAction],
+    history: &[S::Step],
     text: StateText,
-) -> Result<State, ParseError> {
+) -> Result<S::State, ParseError> {
     match text {
-        StateText::Json => parse_state(raw, history),
+        StateText::Json => parse_state(scn, raw, history),
         StateText::Compact => {
-            let lines: Vec<&str> = raw.lines().filter(|l| is_block_line(l)).collect();
+            let lines: Vec<&str> = raw.lines().filter(|l| scn.is_compact_line(l)).collect();
             if lines.is_empty() {
                 return Err(ParseError::BadFormat {
-                    message: "no block lines found (expected five lines `N: location; \
-                              orientation; top_face; specific_location`)"
-                        .into(),
+                    message: format!(
+                        "no state lines found (expected one line per object: {})",
+                        scn.objects().join(", ")
+                    ),
                     raw: raw.to_string(),
                 });
             }
-            let state =
-                State::from_compact(&lines.join("\n")).map_err(|e| ParseError::BadState {
+            scn.read_state_compact(&lines.join("\n"), history)
+                .map_err(|e| ParseError::BadState {
                     message: e.to_string(),
                     raw: raw.to_string(),
-                })?;
-            Ok(state.with_arms(Arms::after(history)))
+                })
         }
     }
-}
-
-/// Whether a line starts like a compact block line: `N:` or `block N:` with N a digit.
-fn is_block_line(line: &str) -> bool {
-    let t = line.trim_start();
-    let t = match t.get(..6) {
-        Some(p) if p.eq_ignore_ascii_case("block ") => t[6..].trim_start(),
-        _ => t,
-    };
-    let digits = t.chars().take_while(char::is_ascii_digit).count();
-    digits > 0 && t[digits..].trim_start().starts_with(':')
 }
 
 /// Finds `label` (case-insensitive) at the start of a line, after optional emphasis or
@@ -185,11 +179,12 @@ fn find_label(raw: &str, label: &str) -> Option<(usize, usize)> {
 }
 
 /// A fused propagation answer: the change description and the next state.
-pub fn parse_fused(
+pub fn parse_fused<S: Scenario>(
+    scn: &S,
     raw: &str,
-    history: &[StepAction],
+    history: &[S::Step],
     text: StateText,
-) -> Result<(String, State), ParseError> {
+) -> Result<(String, S::State), ParseError> {
     let bad = |message: &str| ParseError::BadFormat {
         message: message.to_string(),
         raw: raw.to_string(),
@@ -207,22 +202,24 @@ pub fn parse_fused(
     if description.is_empty() {
         return Err(bad("the change description after `Change:` is empty"));
     }
-    let state =
-        parse_state_as(&rest[after_state..], history, text).map_err(|e| ParseError::BadState {
+    let state = parse_state_as(scn, &rest[after_state..], history, text).map_err(|e| {
+        ParseError::BadState {
             message: format!("next state: {e}"),
             raw: raw.to_string(),
-        })?;
+        }
+    })?;
     Ok((description, state))
 }
 
 /// A batched propagation answer for `actions` after `history`: one (description, state)
 /// per action, in order.
-pub fn parse_batched(
+pub fn parse_batched<S: Scenario>(
+    scn: &S,
     raw: &str,
-    history: &[StepAction],
-    actions: &[StepAction],
+    history: &[S::Step],
+    actions: &[S::Step],
     text: StateText,
-) -> Result<Vec<(String, State)>, ParseError> {
+) -> Result<Vec<(String, S::State)>, ParseError> {
     let bad = |message: String| ParseError::BadFormat {
         message,
         raw: raw.to_string(),
@@ -269,9 +266,9 @@ pub fn parse_batched(
             return Err(bad(format!("step {j}: the change description is empty")));
         }
         if let Some(a) = actions.get(i) {
-            hist.push(*a);
+            hist.push(a.clone());
         }
-        let state = parse_state_as(body, &hist, text).map_err(|e| ParseError::BadState {
+        let state = parse_state_as(scn, body, &hist, text).map_err(|e| ParseError::BadState {
             message: format!("step {j}: {e}"),
             raw: raw.to_string(),
         })?;
@@ -334,19 +331,22 @@ fn strip_marker(line: &str) -> &str {
 /// One line of an action list: None for a line that is skipped (blank, a code fence, a
 /// heading), else the step or why the line is not one. [`parse_actions`] is this, line
 /// by line; a streamed answer is read with it as its lines complete.
-pub fn parse_action_line(line: &str) -> Option<Result<StepAction, step_world::WorldError>> {
+pub fn parse_action_line<S: Scenario>(
+    scn: &S,
+    line: &str,
+) -> Option<Result<S::Step, step_scenario::ScenarioError>> {
     let t = line.trim();
     if t.is_empty() || t.starts_with("```") || t.starts_with('#') {
         return None;
     }
-    Some(strip_marker(t).parse())
+    Some(scn.parse_step(strip_marker(t)))
 }
 
 /// The steps of an answer, one per line (see the module docs for what a line may be).
-pub fn parse_actions(raw: &str) -> Result<Vec<StepAction>, ParseError> {
+pub fn parse_actions<S: Scenario>(scn: &S, raw: &str) -> Result<Vec<S::Step>, ParseError> {
     let mut out = Vec::new();
     for (i, line) in raw.lines().enumerate() {
-        match parse_action_line(line) {
+        match parse_action_line(scn, line) {
             None => {}
             Some(Ok(step)) => out.push(step),
             Some(Err(e)) => {
@@ -374,10 +374,16 @@ pub fn parse_text(raw: &str) -> Result<String, ParseError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use step_scenario::Blocks;
+    use step_world::{Arms, State, StepAction, TaskSet};
+
+    fn bw() -> Blocks {
+        Blocks::new(std::sync::Arc::new(TaskSet::builtin().unwrap()))
+    }
 
     #[test]
     fn tasks_case_and_space_insensitive_else_rejected() {
-        let ts = TaskSet::builtin().unwrap();
+        let ts = bw();
         assert_eq!(
             parse_task(&ts, "  low BASE   tuning fork ").unwrap(),
             "Low base tuning fork"
@@ -403,32 +409,37 @@ mod tests {
             format!("Here it is:\n```json\n{j}\n```\nDone."),
             format!("The state is {j} as requested"),
         ] {
-            assert_eq!(parse_state(&raw, &[]).unwrap().blocks, s.blocks, "{raw}");
+            assert_eq!(
+                parse_state(&bw(), &raw, &[]).unwrap().blocks,
+                s.blocks,
+                "{raw}"
+            );
         }
         assert!(matches!(
-            parse_state("no json", &[]),
+            parse_state(&bw(), "no json", &[]),
             Err(ParseError::NoJson { .. })
         ));
         let bad = j.replace("\"lie on face\"", "\"floating\"");
-        let e = parse_state(&bad, &[]).unwrap_err();
+        let e = parse_state(&bw(), &bad, &[]).unwrap_err();
         assert!(matches!(e, ParseError::BadState { .. }) && e.raw() == bad);
         let missing = j.replace("\"block 5\"", "\"block 6\"");
-        assert!(parse_state(&missing, &[]).is_err());
+        assert!(parse_state(&bw(), &missing, &[]).is_err());
     }
 
     #[test]
     fn action_lines_with_markers() {
         let raw = "```\n1. Left: Pick block 1 | Right: Idle\n- Left: Lie block 1 | Right: Pick block 2\n\
                    Step 3: <Withdraw, Stand block 2>\n2) Left: Idle | Right: Withdraw\n```";
-        let steps = parse_actions(raw).unwrap();
+        let steps = parse_actions(&bw(), raw).unwrap();
         assert_eq!(steps.len(), 4);
         assert_eq!(
             steps[2].to_string(),
             "Left: Withdraw | Right: Stand block 2"
         );
-        let e = parse_actions("Left: Pick block 1 | Right: Idle\nthen stack them").unwrap_err();
+        let e =
+            parse_actions(&bw(), "Left: Pick block 1 | Right: Idle\nthen stack them").unwrap_err();
         assert!(e.to_string().contains("line 2"), "{e}");
-        assert_eq!(parse_actions("").unwrap(), vec![]);
+        assert_eq!(parse_actions(&bw(), "").unwrap(), vec![]);
     }
 
     fn two_states() -> (State, State) {
@@ -451,22 +462,29 @@ mod tests {
             format!("Sure.\n{c}\nThat is all."),
         ] {
             assert_eq!(
-                parse_state_as(&raw, &[], StateText::Compact)
+                parse_state_as(&bw(), &raw, &[], StateText::Compact)
                     .unwrap()
                     .blocks,
                 a.blocks,
                 "{raw}"
             );
         }
-        let e = parse_state_as("no state here", &[], StateText::Compact).unwrap_err();
+        let e = parse_state_as(&bw(), "no state here", &[], StateText::Compact).unwrap_err();
         assert!(matches!(e, ParseError::BadFormat { .. }), "{e}");
-        let e =
-            parse_state_as(&c.replace("5: ", "5: floor; "), &[], StateText::Compact).unwrap_err();
+        let e = parse_state_as(
+            &bw(),
+            &c.replace("5: ", "5: floor; "),
+            &[],
+            StateText::Compact,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("line 5"), "{e}");
         // the JSON form goes through the JSON parser
         let j = a.to_json_pretty();
         assert_eq!(
-            parse_state_as(&j, &[], StateText::Json).unwrap().blocks,
+            parse_state_as(&bw(), &j, &[], StateText::Json)
+                .unwrap()
+                .blocks,
             a.blocks
         );
     }
@@ -477,17 +495,17 @@ mod tests {
         for text in [StateText::Json, StateText::Compact] {
             let raw = format!(
                 "**Change:** block 2 now stands.\nNext state:\n```\n{}\n```",
-                text.render(&b)
+                text.render(&bw(), &b)
             );
-            let (d, s) = parse_fused(&raw, &[], text).unwrap();
+            let (d, s) = parse_fused(&bw(), &raw, &[], text).unwrap();
             assert_eq!(d, "block 2 now stands.");
             assert_eq!(s.blocks, b.blocks);
         }
-        let e = parse_fused("block 2 stands", &[], StateText::Json).unwrap_err();
+        let e = parse_fused(&bw(), "block 2 stands", &[], StateText::Json).unwrap_err();
         assert!(e.to_string().contains("Change:"), "{e}");
-        let e = parse_fused("Change: it stands", &[], StateText::Json).unwrap_err();
+        let e = parse_fused(&bw(), "Change: it stands", &[], StateText::Json).unwrap_err();
         assert!(e.to_string().contains("Next state:"), "{e}");
-        let e = parse_fused("Change:\nNext state:\n{}", &[], StateText::Json).unwrap_err();
+        let e = parse_fused(&bw(), "Change:\nNext state:\n{}", &[], StateText::Json).unwrap_err();
         assert!(e.to_string().contains("empty"), "{e}");
     }
 
@@ -506,19 +524,19 @@ mod tests {
             a.to_compact(),
             b.to_compact()
         );
-        let out = parse_batched(&raw, &[], &acts, StateText::Compact).unwrap();
+        let out = parse_batched(&bw(), &raw, &[], &acts, StateText::Compact).unwrap();
         assert_eq!(out.len(), 2);
         assert_eq!(out[0].0, "block 2 is picked.");
         assert_eq!(out[1].1.blocks, b.blocks);
         // the arms follow the history up to each step
         assert_eq!(out[0].1.arms, Arms::after(&acts[..1]));
-        let e = parse_batched(&raw, &[], &acts[..1], StateText::Compact).unwrap_err();
+        let e = parse_batched(&bw(), &raw, &[], &acts[..1], StateText::Compact).unwrap_err();
         assert!(e.to_string().contains("expected 1 sections"), "{e}");
         let swapped = raw.replace("Step 1:", "Step 9:");
-        let e = parse_batched(&swapped, &[], &acts, StateText::Compact).unwrap_err();
+        let e = parse_batched(&bw(), &swapped, &[], &acts, StateText::Compact).unwrap_err();
         assert!(e.to_string().contains("Step 9"), "{e}");
         let broken = raw.replace("2: table; stand", "2: table");
-        let e = parse_batched(&broken, &[], &acts, StateText::Compact).unwrap_err();
+        let e = parse_batched(&bw(), &broken, &[], &acts, StateText::Compact).unwrap_err();
         assert!(e.to_string().starts_with("step 2:"), "{e}");
     }
 

@@ -4,17 +4,17 @@
 use std::sync::Arc;
 
 use step_llm::{ChatModel, ModelRunner, Recorder, Selection};
+use step_scenario::{Blocks, Scenario};
 use step_world::TaskSet;
-use step_world::solver::SolveOptions;
 
 use crate::config::PipelineConfig;
 use crate::error::PlannerError;
-use crate::events::{PlanEvent, PlanEvents};
-use crate::input::{ExamplePool, HandOver};
+use crate::events::{PlanEvent, PlanEventsOf};
+use crate::input::{ExamplePool, ExamplePoolOf, HandOverOf};
 use crate::oracle::run_oracle;
 use crate::pipeline::Pipeline;
 use crate::prompts::Prompts;
-use crate::result::PlanResult;
+use crate::result::PlanResultOf;
 use crate::sim::{SceneIndex, SimModel, SimProfile};
 
 /// The label of results made with the simulated model.
@@ -56,21 +56,33 @@ impl Method {
     }
 }
 
-/// An estimator: the `llm` family (any model, including `sim`) or the oracle.
-#[derive(Clone)]
-pub enum Planner {
+/// An estimator: the `llm` family (any model, including `sim`) or the oracle, in a
+/// scenario (the block world unless said otherwise).
+pub enum Planner<S: Scenario = Blocks> {
     /// Prompts → model → parse/validate.
-    Llm(Pipeline),
+    Llm(Pipeline<S>),
     /// Ground truth + symbolic planner (the method is ignored: it is always `oracle`).
     Oracle {
-        /// The tasks.
-        tasks: Arc<TaskSet>,
+        /// The scenario.
+        scenario: Arc<S>,
         /// Planner bounds.
-        solve: SolveOptions,
+        solve: S::SolveOptions,
     },
 }
 
-impl Planner {
+impl<S: Scenario> Clone for Planner<S> {
+    fn clone(&self) -> Self {
+        match self {
+            Planner::Llm(p) => Planner::Llm(p.clone()),
+            Planner::Oracle { scenario, solve } => Planner::Oracle {
+                scenario: Arc::clone(scenario),
+                solve: solve.clone(),
+            },
+        }
+    }
+}
+
+impl Planner<Blocks> {
     /// The `llm` pipeline over `model` with the built-in prompts.
     pub fn llm(
         model: Arc<dyn ChatModel>,
@@ -107,6 +119,37 @@ impl Planner {
         Ok(planner.labelled(SIM_LABEL))
     }
 
+    /// The oracle with the default planner bounds.
+    pub fn oracle(tasks: Arc<TaskSet>) -> Self {
+        Self::oracle_in(Arc::new(Blocks::new(tasks)))
+    }
+}
+
+impl<S: Scenario> Planner<S> {
+    /// The `llm` pipeline over `model` in `scenario`, with the scenario's prompts.
+    pub fn llm_in(
+        model: Arc<dyn ChatModel>,
+        recorder: Recorder,
+        selection: Selection,
+        scenario: Arc<S>,
+        pool: Arc<ExamplePoolOf<S>>,
+        config: PipelineConfig,
+    ) -> Result<Self, PlannerError> {
+        let runner = ModelRunner::new(model, recorder, selection);
+        let prompts = Arc::new(Prompts::of_scenario(scenario.as_ref())?);
+        Ok(Planner::Llm(Pipeline::in_scenario(
+            runner, prompts, scenario, pool, config,
+        )))
+    }
+
+    /// The oracle in `scenario` with the default planner bounds.
+    pub fn oracle_in(scenario: Arc<S>) -> Self {
+        Planner::Oracle {
+            scenario,
+            solve: S::SolveOptions::default(),
+        }
+    }
+
     /// The same planner, its results labelled `label` (an `llm` pipeline only; the
     /// oracle keeps its own).
     pub fn labelled(self, label: &str) -> Self {
@@ -116,22 +159,18 @@ impl Planner {
         }
     }
 
-    /// The oracle with the default planner bounds.
-    pub fn oracle(tasks: Arc<TaskSet>) -> Self {
-        Planner::Oracle {
-            tasks,
-            solve: SolveOptions::default(),
-        }
-    }
-
     /// Plans one hand-over.
-    pub async fn run(&self, method: Method, h: &HandOver) -> Result<PlanResult, PlannerError> {
+    pub async fn run(
+        &self,
+        method: Method,
+        h: &HandOverOf<S>,
+    ) -> Result<PlanResultOf<S>, PlannerError> {
         match (self, method) {
             (Planner::Llm(p), Method::Step) => p.run_step(h).await,
             (Planner::Llm(p), Method::StepVerified) => p.run_step_verified(h).await,
             (Planner::Llm(p), Method::Hybrid) => p.run_hybrid(h).await,
             (Planner::Llm(p), Method::Baseline) => p.run_baseline(h).await,
-            (Planner::Oracle { tasks, solve }, _) => run_oracle(tasks, h, solve),
+            (Planner::Oracle { scenario, solve }, _) => run_oracle(scenario.as_ref(), h, solve),
         }
     }
 
@@ -142,9 +181,9 @@ impl Planner {
     pub async fn run_with_events(
         &self,
         method: Method,
-        h: &HandOver,
-        events: &PlanEvents,
-    ) -> Result<PlanResult, PlannerError> {
+        h: &HandOverOf<S>,
+        events: &PlanEventsOf<S>,
+    ) -> Result<PlanResultOf<S>, PlannerError> {
         match self {
             Planner::Llm(p) => {
                 Planner::Llm(p.clone().with_events(events.clone()))
@@ -153,7 +192,7 @@ impl Planner {
             }
             Planner::Oracle { .. } => {
                 let r = self.run(method, h).await?;
-                report_whole(&r, events);
+                report_whole::<S>(&r, events);
                 Ok(r)
             }
         }
@@ -161,22 +200,22 @@ impl Planner {
 }
 
 /// The events of a plan made at once.
-fn report_whole(r: &PlanResult, events: &PlanEvents) {
+fn report_whole<S: Scenario>(r: &PlanResultOf<S>, events: &PlanEventsOf<S>) {
     events.emit(PlanEvent::TaskEstimated {
         task: r.task.clone(),
         failures: Vec::new(),
     });
     events.emit(PlanEvent::StateEstimated {
-        state: r.state,
+        state: r.state.clone(),
         failures: Vec::new(),
     });
     for (index, step) in r.steps.iter().enumerate() {
         events.emit(PlanEvent::Step {
             index,
-            step: *step,
-            params: r.params.get(index).copied().flatten(),
+            step: step.clone(),
+            params: r.params.get(index).cloned().flatten(),
             flagged: r.flags.contains(&index),
-            state: r.states.get(index + 1).copied(),
+            state: r.states.get(index + 1).cloned(),
             d_t: r.d_t.get(index + 1).copied(),
         });
     }

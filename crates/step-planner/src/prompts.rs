@@ -34,61 +34,6 @@ pub const TEMPLATE_NAMES: [&str; 13] = [
     "state_direct.j2",
 ];
 
-const BUILTIN: [(&str, &str); 13] = [
-    (
-        "workstation.j2",
-        include_str!("../../../scenarios/blocks/prompts/workstation.j2"),
-    ),
-    (
-        "task_estimation.j2",
-        include_str!("../../../scenarios/blocks/prompts/task_estimation.j2"),
-    ),
-    (
-        "block_regions.j2",
-        include_str!("../../../scenarios/blocks/prompts/block_regions.j2"),
-    ),
-    (
-        "block_question.j2",
-        include_str!("../../../scenarios/blocks/prompts/block_question.j2"),
-    ),
-    (
-        "state_format.j2",
-        include_str!("../../../scenarios/blocks/prompts/state_format.j2"),
-    ),
-    (
-        "action_prediction.j2",
-        include_str!("../../../scenarios/blocks/prompts/action_prediction.j2"),
-    ),
-    (
-        "propagation_describe.j2",
-        include_str!("../../../scenarios/blocks/prompts/propagation_describe.j2"),
-    ),
-    (
-        "propagation_state.j2",
-        include_str!("../../../scenarios/blocks/prompts/propagation_state.j2"),
-    ),
-    (
-        "propagation_fused.j2",
-        include_str!("../../../scenarios/blocks/prompts/propagation_fused.j2"),
-    ),
-    (
-        "propagation_batched.j2",
-        include_str!("../../../scenarios/blocks/prompts/propagation_batched.j2"),
-    ),
-    (
-        "propagation_choice.j2",
-        include_str!("../../../scenarios/blocks/prompts/propagation_choice.j2"),
-    ),
-    (
-        "action_correction.j2",
-        include_str!("../../../scenarios/blocks/prompts/action_correction.j2"),
-    ),
-    (
-        "state_direct.j2",
-        include_str!("../../../scenarios/blocks/prompts/state_direct.j2"),
-    ),
-];
-
 /// A loaded set of prompt templates.
 #[derive(Debug)]
 pub struct Prompts {
@@ -100,11 +45,25 @@ impl Prompts {
     /// The built-in block-assembly templates.
     pub fn builtin() -> Result<Self, PlannerError> {
         Self::from_sources(
-            BUILTIN
+            step_scenario::blocks::PROMPTS
                 .iter()
                 .map(|(n, s)| ((*n).to_string(), (*s).to_string()))
                 .collect(),
         )
+    }
+
+    /// The templates of `scenario`; every file of [`TEMPLATE_NAMES`] must be there.
+    pub fn of_scenario<S: step_scenario::Scenario>(scenario: &S) -> Result<Self, PlannerError> {
+        let sources = scenario.prompt_sources();
+        for name in TEMPLATE_NAMES {
+            if !sources.iter().any(|(n, _)| n == name) {
+                return Err(PlannerError::Template {
+                    name: name.to_string(),
+                    message: format!("scenario {} has no such template", scenario.name()),
+                });
+            }
+        }
+        Self::from_sources(sources)
     }
 
     /// Reads every file of [`TEMPLATE_NAMES`] from `dir`; a missing file is an error

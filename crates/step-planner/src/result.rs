@@ -3,18 +3,20 @@
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
+use step_scenario::Scenario;
 use step_world::{AssistanceParams, State, StepAction};
 
 /// One rollout: what was predicted and what was kept (SPEC §4.5).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RolloutTrace {
+#[serde(bound(deserialize = "St: Deserialize<'de>, Sp: Deserialize<'de>"))]
+pub struct RolloutTrace<St = State, Sp = StepAction> {
     /// The history the action prediction was given (`A_1 .. A_l`), as a length.
     pub history_len: usize,
     /// The predicted actions, all of them.
-    pub predicted: Vec<StepAction>,
+    pub predicted: Vec<Sp>,
     /// The current state then the propagated states (fewer than `predicted + 1` when
     /// propagation stopped early at `d_T = 0` or failed).
-    pub states: Vec<State>,
+    pub states: Vec<St>,
     /// The natural-language change descriptions of the propagation chain.
     pub descriptions: Vec<String>,
     /// `d_T` of `states`.
@@ -33,22 +35,22 @@ pub struct RolloutTrace {
     /// `predicted` then holds the steps actually propagated: the accepted prefix and
     /// the corrected remainder.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub verification: Vec<Verification>,
+    pub verification: Vec<Verification<Sp>>,
 }
 
 /// A predicted step the world rules rejected from the propagated state
 /// (`step-verified`), and what was done about it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Verification {
+pub struct Verification<Sp = StepAction> {
     /// Its index in the rollout's steps (after earlier corrections).
     pub step: usize,
     /// The rejected step.
-    pub action: StepAction,
+    pub action: Sp,
     /// The rules' reason ([`step_world::rules::explain`]), as shown to the model.
     pub violation: String,
     /// The steps the model had predicted from there on, the rejected one first, now
     /// replaced.
-    pub dropped: Vec<StepAction>,
+    pub dropped: Vec<Sp>,
     /// Whether a corrective re-ask was sent (false: the one re-ask was spent, and the
     /// rollout's plan ends before this step).
     pub reasked: bool,
@@ -102,26 +104,27 @@ pub struct StageFailure {
 
 /// The output of one planner run on one hand-over.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PlanResult {
+#[serde(bound(deserialize = "St: Deserialize<'de>, Sp: Deserialize<'de>, P: Deserialize<'de>"))]
+pub struct PlanResult<St = State, Sp = StepAction, P = AssistanceParams> {
     /// `step`, `step-verified`, `hybrid`, `baseline` or `oracle`.
     pub method: String,
     /// The estimated task (None if task estimation failed).
     pub task: Option<String>,
     /// The estimated current state `S_k` (None for the baseline or on failure).
-    pub state: Option<State>,
+    pub state: Option<St>,
     /// The returned actions `A_{k+1} .. A_l`.
-    pub steps: Vec<StepAction>,
+    pub steps: Vec<Sp>,
     /// The states `S_k .. S_l` (empty for the baseline).
-    pub states: Vec<State>,
+    pub states: Vec<St>,
     /// Assistance parameters per step: from `outcomes(S_{j-1}, A_j)` matching `S_j`
     /// exactly on the five blocks; None when none matches (flagged) or no state exists.
-    pub params: Vec<Option<AssistanceParams>>,
+    pub params: Vec<Option<P>>,
     /// Indices into `steps` of actions whose predicted next state no outcome reaches.
     pub flags: Vec<usize>,
     /// `d_T` of `states` under the estimated task.
     pub d_t: Vec<u32>,
     /// One trace per rollout.
-    pub rollouts: Vec<RolloutTrace>,
+    pub rollouts: Vec<RolloutTrace<St, Sp>>,
     /// Stages that failed.
     pub failures: Vec<StageFailure>,
     /// Every option that changes outputs, by name.
@@ -129,3 +132,9 @@ pub struct PlanResult {
     /// Who made the figures: the model id, `simulated model`, or `oracle`.
     pub label: String,
 }
+
+/// The result of scenario `S`.
+pub type PlanResultOf<S> =
+    PlanResult<<S as Scenario>::State, <S as Scenario>::Step, <S as Scenario>::Params>;
+/// A rollout trace of scenario `S`.
+pub type RolloutTraceOf<S> = RolloutTrace<<S as Scenario>::State, <S as Scenario>::Step>;

@@ -1,7 +1,7 @@
 //! Rollout arithmetic (SPEC §4.5): truncation at the first minimum of `d_T`, and the
 //! assistance parameters of kept actions.
 
-use step_world::{AssistanceParams, State, StepAction, outcomes};
+use step_scenario::Scenario;
 
 /// How many predicted actions to keep given `d_t` = `d_T` of the current state followed by
 /// the predicted states: the index of the first minimum. `0` means keep none (the current
@@ -17,23 +17,29 @@ pub fn keep_until_first_min(d_t: &[u32]) -> usize {
 }
 
 /// The assistance parameters that take `before` to `after` with `step`: the outcome of
-/// [`step_world::outcomes`] whose five blocks equal `after`'s exactly. None when no
-/// outcome reaches `after` (the nearest outcome is deliberately not used: the action is
-/// flagged instead).
-pub fn params_between(
-    before: &State,
-    step: &StepAction,
-    after: &State,
-) -> Option<AssistanceParams> {
-    outcomes(before, step)
+/// [`Scenario::outcomes`] whose objects equal `after`'s exactly. None when no outcome
+/// reaches `after` (the nearest outcome is deliberately not used: the action is flagged
+/// instead).
+pub fn params_between<S: Scenario>(
+    scn: &S,
+    before: &S::State,
+    step: &S::Step,
+    after: &S::State,
+) -> Option<S::Params> {
+    scn.outcomes(before, step)
         .into_iter()
-        .find(|(_, s)| s.blocks == after.blocks)
+        .find(|(_, s)| scn.same_objects(s, after))
         .map(|(p, _)| p)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use step_world::{StepAction, TaskSet, outcomes};
+
+    fn b() -> step_scenario::Blocks {
+        step_scenario::Blocks::new(std::sync::Arc::new(TaskSet::builtin().unwrap()))
+    }
 
     #[test]
     fn first_minimum() {
@@ -56,12 +62,15 @@ mod tests {
         let s = step_world::task::flat_start();
         let pick: StepAction = "Left: Pick block 1 | Right: Idle".parse().unwrap();
         let (p, held) = outcomes(&s, &pick).remove(0);
-        assert_eq!(params_between(&s, &pick, &held), Some(p));
+        assert_eq!(params_between(&b(), &s, &pick, &held), Some(p));
         let place: StepAction = "Left: Stand block 1 | Right: Idle".parse().unwrap();
         let outs = outcomes(&held, &place);
         assert_eq!(outs.len(), 2);
-        assert_eq!(params_between(&held, &place, &outs[1].1), Some(outs[1].0));
+        assert_eq!(
+            params_between(&b(), &held, &place, &outs[1].1),
+            Some(outs[1].0)
+        );
         // a state the action cannot reach: no params
-        assert_eq!(params_between(&held, &place, &s), None);
+        assert_eq!(params_between(&b(), &held, &place, &s), None);
     }
 }

@@ -12,40 +12,51 @@
 //! or is ambiguous). [`step_llm::Delta::Restart`] (a retried call, a re-ask) clears
 //! everything and is passed on, so the consumer restarts too.
 
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use step_llm::Delta;
-use step_world::StepAction;
+use step_scenario::Scenario;
 use tokio::sync::mpsc::UnboundedSender;
 
 use crate::parse::parse_action_line;
 
 /// What a streamed prediction announces.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Streamed {
+pub enum Streamed<Sp> {
     /// The next step all samples agree on (in order: the first, the second, …).
-    Step(StepAction),
+    Step(Sp),
     /// The answer starts again from nothing: forget the steps announced so far.
     Restart,
 }
 
 /// One sample's text so far and the steps of its complete lines.
-#[derive(Debug, Default)]
-struct Sample {
+#[derive(Debug)]
+struct Sample<Sp> {
     text: String,
     /// Bytes of `text` already split into lines.
     read: usize,
-    steps: Vec<StepAction>,
+    steps: Vec<Sp>,
     /// A complete line did not parse.
     broken: bool,
 }
 
-impl Sample {
-    fn push(&mut self, delta: &str) {
+impl<Sp> Default for Sample<Sp> {
+    fn default() -> Self {
+        Self {
+            text: String::new(),
+            read: 0,
+            steps: Vec::new(),
+            broken: false,
+        }
+    }
+}
+
+impl<Sp> Sample<Sp> {
+    fn push<S: Scenario<Step = Sp>>(&mut self, scn: &S, delta: &str) {
         self.text.push_str(delta);
         while let Some(end) = self.text[self.read..].find('\n') {
             let line = &self.text[self.read..self.read + end];
-            match parse_action_line(line) {
+            match parse_action_line(scn, line) {
                 None => {}
                 Some(Ok(step)) if !self.broken => self.steps.push(step),
                 Some(_) => self.broken = true,
@@ -55,25 +66,36 @@ impl Sample {
     }
 }
 
-#[derive(Debug, Default)]
-struct Agreement {
-    samples: Vec<Sample>,
+#[derive(Debug)]
+struct Agreement<Sp> {
+    samples: Vec<Sample<Sp>>,
     announced: usize,
     stopped: bool,
 }
 
-/// The sink of a streamed action prediction (see the module docs).
-#[derive(Debug)]
-pub struct AgreedSteps {
-    n: usize,
-    state: Mutex<Agreement>,
-    out: UnboundedSender<Streamed>,
+impl<Sp> Default for Agreement<Sp> {
+    fn default() -> Self {
+        Self {
+            samples: Vec::new(),
+            announced: 0,
+            stopped: false,
+        }
+    }
 }
 
-impl AgreedSteps {
-    /// A reader for `n` samples, announcing to `out`.
-    pub fn new(n: usize, out: UnboundedSender<Streamed>) -> Self {
+/// The sink of a streamed action prediction (see the module docs).
+pub struct AgreedSteps<S: Scenario> {
+    scn: Arc<S>,
+    n: usize,
+    state: Mutex<Agreement<S::Step>>,
+    out: UnboundedSender<Streamed<S::Step>>,
+}
+
+impl<S: Scenario> AgreedSteps<S> {
+    /// A reader for `n` samples of steps of `scn`, announcing to `out`.
+    pub fn new(scn: Arc<S>, n: usize, out: UnboundedSender<Streamed<S::Step>>) -> Self {
         Self {
+            scn,
             n: n.max(1),
             state: Mutex::new(Agreement::default()),
             out,
@@ -99,16 +121,16 @@ impl AgreedSteps {
                     st.samples.resize_with(self.n, Sample::default);
                 }
                 if let Some(s) = st.samples.get_mut(sample) {
-                    s.push(text);
+                    s.push(self.scn.as_ref(), text);
                 }
                 while !st.stopped {
                     let i = st.announced;
-                    let mut agreed: Option<StepAction> = None;
+                    let mut agreed: Option<S::Step> = None;
                     let mut ready = true;
                     for s in &st.samples {
                         match s.steps.get(i) {
-                            Some(step) if agreed.is_none_or(|a| a == *step) => {
-                                agreed = Some(*step);
+                            Some(step) if agreed.as_ref().is_none_or(|a| a == step) => {
+                                agreed = Some(step.clone());
                             }
                             Some(_) => {
                                 st.stopped = true;
@@ -139,8 +161,17 @@ impl AgreedSteps {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use step_world::StepAction;
 
-    fn drain(rx: &mut tokio::sync::mpsc::UnboundedReceiver<Streamed>) -> Vec<Streamed> {
+    fn blocks() -> Arc<step_scenario::Blocks> {
+        Arc::new(step_scenario::Blocks::new(Arc::new(
+            step_world::TaskSet::builtin().unwrap(),
+        )))
+    }
+
+    type Announced = Streamed<StepAction>;
+
+    fn drain(rx: &mut tokio::sync::mpsc::UnboundedReceiver<Announced>) -> Vec<Announced> {
         let mut v = Vec::new();
         while let Ok(x) = rx.try_recv() {
             v.push(x);
@@ -148,14 +179,14 @@ mod tests {
         v
     }
 
-    fn step(t: &str) -> Streamed {
+    fn step(t: &str) -> Announced {
         Streamed::Step(t.parse().unwrap())
     }
 
     #[test]
     fn a_step_is_announced_once_every_sample_completed_the_same_line() {
         let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
-        let a = AgreedSteps::new(2, tx);
+        let a = AgreedSteps::new(blocks(), 2, tx);
         let text = |sample, text| Delta::Text { sample, text };
         a.push(text(
             0,
@@ -197,7 +228,7 @@ mod tests {
     #[test]
     fn a_line_that_does_not_parse_ends_the_announcements() {
         let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
-        let a = AgreedSteps::new(1, tx);
+        let a = AgreedSteps::new(blocks(), 1, tx);
         a.push(Delta::Text {
             sample: 0,
             text: "Left: Pick block 1 | Right: Idle\nthen stack it\nLeft: Idle | Right: Idle\n",

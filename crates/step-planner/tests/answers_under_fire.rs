@@ -25,11 +25,12 @@ use step_planner::parse::{
 };
 use step_planner::stream::{AgreedSteps, Streamed};
 use step_planner::{ParseError, StateText};
+use step_scenario::Blocks;
 use step_world::{State, StepAction, TaskSet};
 
-fn tasks() -> &'static TaskSet {
-    static TASKS: OnceLock<TaskSet> = OnceLock::new();
-    TASKS.get_or_init(|| TaskSet::builtin().unwrap())
+fn tasks() -> &'static Blocks {
+    static TASKS: OnceLock<Blocks> = OnceLock::new();
+    TASKS.get_or_init(|| Blocks::new(std::sync::Arc::new(TaskSet::builtin().unwrap())))
 }
 
 fn history() -> Vec<StepAction> {
@@ -92,7 +93,7 @@ fn all_parsers(raw: &str) -> Result<(), TestCaseError> {
     let h = history();
     let lines = raw.lines().count();
     match parse_task(tasks(), raw) {
-        Ok(t) => prop_assert!(tasks().get(&t).is_ok()),
+        Ok(t) => prop_assert!(tasks().task_set().get(&t).is_ok()),
         Err(e) => rejected(&e, raw)?,
     }
     if let Some(json) = extract_json(raw) {
@@ -100,24 +101,24 @@ fn all_parsers(raw: &str) -> Result<(), TestCaseError> {
         prop_assert!(raw.contains(json));
     }
     for text in [StateText::Json, StateText::Compact] {
-        match parse_state_as(raw, &h, text) {
+        match parse_state_as(tasks(), raw, &h, text) {
             Ok(s) => prop_assert!(s.blocks.len() == 5),
             Err(e) => rejected(&e, raw)?,
         }
-        match parse_fused(raw, &h, text) {
+        match parse_fused(tasks(), raw, &h, text) {
             Ok((d, _)) => prop_assert!(!d.is_empty() && raw.contains(d.as_str())),
             Err(e) => rejected(&e, raw)?,
         }
         let actions = history();
-        match parse_batched(raw, &[], &actions, text) {
+        match parse_batched(tasks(), raw, &[], &actions, text) {
             Ok(v) => prop_assert_eq!(v.len(), actions.len()),
             Err(e) => rejected(&e, raw)?,
         }
     }
-    if let Err(e) = parse_state(raw, &h) {
+    if let Err(e) = parse_state(tasks(), raw, &h) {
         rejected(&e, raw)?;
     }
-    match parse_actions(raw) {
+    match parse_actions(tasks(), raw) {
         Ok(steps) => prop_assert!(steps.len() <= lines),
         Err(e) => rejected(&e, raw)?,
     }
@@ -144,7 +145,7 @@ fn all_parsers(raw: &str) -> Result<(), TestCaseError> {
 /// its first step.
 fn streamed(raw: &str, cuts: &[usize], n: usize) -> Result<(), TestCaseError> {
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
-    let reader = AgreedSteps::new(n, tx);
+    let reader = AgreedSteps::new(std::sync::Arc::new(tasks().clone()), n, tx);
     let mut bounds: Vec<usize> = cuts
         .iter()
         .map(|c| c % (raw.len() + 1))
@@ -173,7 +174,7 @@ fn streamed(raw: &str, cuts: &[usize], n: usize) -> Result<(), TestCaseError> {
     let complete = &raw[..raw.rfind('\n').map_or(0, |i| i + 1)];
     let mut whole = Vec::new();
     for line in complete.lines() {
-        match step_planner::parse::parse_action_line(line) {
+        match step_planner::parse::parse_action_line(tasks(), line) {
             None => {}
             Some(Ok(s)) => whole.push(s),
             Some(Err(_)) => break,
@@ -218,13 +219,13 @@ fn pathological_answers_end_in_an_error() {
     let sections = "Step 1: x\n".repeat(50_000);
     for raw in [&deep, &braces, &sections] {
         for text in [StateText::Json, StateText::Compact] {
-            let e = parse_state_as(raw, &h, text).unwrap_err();
+            let e = parse_state_as(tasks(), raw, &h, text).unwrap_err();
             assert_eq!(e.raw(), raw.as_str());
             assert!(e.to_string().len() < 1200);
-            assert!(parse_batched(raw, &[], &h, text).is_err());
-            assert!(parse_fused(raw, &h, text).is_err());
+            assert!(parse_batched(tasks(), raw, &[], &h, text).is_err());
+            assert!(parse_fused(tasks(), raw, &h, text).is_err());
         }
-        assert!(parse_actions(raw).is_err());
+        assert!(parse_actions(tasks(), raw).is_err());
         assert!(parse_task(tasks(), raw).is_err());
     }
 }

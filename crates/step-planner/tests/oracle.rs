@@ -16,7 +16,12 @@ fn oracle_from(task: &str, state: State) -> step_planner::PlanResult {
         given_state: Some(state),
         ..HandOver::new(Vec::new(), png())
     };
-    let r = run_oracle(&ts, &h, &SolveOptions::default()).unwrap();
+    let r = run_oracle(
+        &step_scenario::Blocks::new(ts.clone()),
+        &h,
+        &SolveOptions::default(),
+    )
+    .unwrap();
     assert_eq!(r.label, step_planner::ORACLE_LABEL);
     assert_eq!(*r.d_t.last().unwrap(), 0, "{task}");
     assert_eq!(r.states.len(), r.steps.len() + 1);
@@ -67,9 +72,30 @@ fn from_the_goal_minus_two_blocks() {
 #[test]
 fn needs_the_given_task_and_state() {
     let (mut h, truth) = case(&tasks(), "Bridge", 3);
-    assert!(run_oracle(&tasks(), &h, &SolveOptions::default()).is_err());
+    assert!(
+        run_oracle(
+            &step_scenario::Blocks::new(tasks()),
+            &h,
+            &SolveOptions::default()
+        )
+        .is_err()
+    );
     h.given_task = Some(truth.task.clone());
-    assert!(run_oracle(&tasks(), &h, &SolveOptions::default()).is_err());
+    assert!(
+        run_oracle(
+            &step_scenario::Blocks::new(tasks()),
+            &h,
+            &SolveOptions::default()
+        )
+        .is_err()
+    );
     h.given_state = Some(truth.state);
-    assert!(run_oracle(&tasks(), &h, &SolveOptions::default()).is_ok());
+    assert!(
+        run_oracle(
+            &step_scenario::Blocks::new(tasks()),
+            &h,
+            &SolveOptions::default()
+        )
+        .is_ok()
+    );
 }

@@ -41,45 +41,74 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use step_llm::ModelRunner;
-use step_world::rules::explain;
-use step_world::solver::{SolveOptions, solve};
-use step_world::{State, StepAction, Task, TaskSet, outcomes};
+use step_scenario::{Blocks, Scenario};
+use step_world::TaskSet;
 
 use crate::config::{PipelineConfig, Propagation, Schedule, StateEstimation, StateText};
 use crate::error::PlannerError;
-use crate::events::{PlanEvent, PlanEvents};
-use crate::input::{ExamplePool, HandOver};
+use crate::events::PlanEvent;
+use crate::events::PlanEventOf;
+use crate::input::{ExamplePoolOf, HandOverOf};
 use crate::prompts::Prompts;
-use crate::result::{FailureKind, PlanResult, RolloutTrace, StageFailure, Verification};
+use crate::result::{
+    FailureKind, PlanResult, PlanResultOf, RolloutTrace, RolloutTraceOf, StageFailure, Verification,
+};
 use crate::rollout::{keep_until_first_min, params_between};
 use prefetch::{Prefetch, PropKey};
 
-/// The `llm` estimator: prompts, a model runner, the tasks and the example pool.
-#[derive(Clone)]
-pub struct Pipeline {
+/// The `llm` estimator: prompts, a model runner, the scenario (its tasks, rules and
+/// text forms) and the example pool.
+pub struct Pipeline<S: Scenario = Blocks> {
     runner: ModelRunner,
     prompts: Arc<Prompts>,
-    tasks: Arc<TaskSet>,
-    pool: Arc<ExamplePool>,
+    scenario: Arc<S>,
+    pool: Arc<ExamplePoolOf<S>>,
     config: PipelineConfig,
     label: String,
-    events: Option<PlanEvents>,
+    events: Option<crate::events::PlanEventsOf<S>>,
 }
 
-impl Pipeline {
-    /// A pipeline.
+impl<S: Scenario> Clone for Pipeline<S> {
+    fn clone(&self) -> Self {
+        Self {
+            runner: self.runner.clone(),
+            prompts: Arc::clone(&self.prompts),
+            scenario: Arc::clone(&self.scenario),
+            pool: Arc::clone(&self.pool),
+            config: self.config.clone(),
+            label: self.label.clone(),
+            events: self.events.clone(),
+        }
+    }
+}
+
+impl Pipeline<Blocks> {
+    /// A pipeline in the block world with `tasks`.
     pub fn new(
         runner: ModelRunner,
         prompts: Arc<Prompts>,
         tasks: Arc<TaskSet>,
-        pool: Arc<ExamplePool>,
+        pool: Arc<ExamplePoolOf<Blocks>>,
+        config: PipelineConfig,
+    ) -> Self {
+        Self::in_scenario(runner, prompts, Arc::new(Blocks::new(tasks)), pool, config)
+    }
+}
+
+impl<S: Scenario> Pipeline<S> {
+    /// A pipeline in `scenario`.
+    pub fn in_scenario(
+        runner: ModelRunner,
+        prompts: Arc<Prompts>,
+        scenario: Arc<S>,
+        pool: Arc<ExamplePoolOf<S>>,
         config: PipelineConfig,
     ) -> Self {
         let label = runner.model().id().to_string();
         Self {
             runner,
             prompts,
-            tasks,
+            scenario,
             pool,
             config,
             label,
@@ -87,14 +116,29 @@ impl Pipeline {
         }
     }
 
+    /// The scenario.
+    pub fn scenario(&self) -> &Arc<S> {
+        &self.scenario
+    }
+
     /// The same pipeline, reporting its progress to `events` (it changes no query and
     /// no result; see [`crate::events`]).
-    pub fn with_events(mut self, events: PlanEvents) -> Self {
+    pub fn with_events(mut self, events: crate::events::PlanEventsOf<S>) -> Self {
         self.events = Some(events);
         self
     }
 
-    fn emit(&self, event: impl FnOnce() -> PlanEvent) {
+    /// `d_T` of `state` under `task`.
+    fn d(&self, task: &S::Task, state: &S::State) -> u32 {
+        self.scenario.goal_distance(task, state)
+    }
+
+    /// The texts of `steps`.
+    pub(super) fn texts(&self, steps: &[S::Step]) -> Vec<String> {
+        steps.iter().map(|s| self.scenario.step_text(s)).collect()
+    }
+
+    fn emit(&self, event: impl FnOnce() -> PlanEventOf<S>) {
         if let Some(sink) = &self.events {
             sink.emit(event());
         }
@@ -103,12 +147,12 @@ impl Pipeline {
     /// Task estimation, reported when it is done.
     async fn estimate_task_reported(
         &self,
-        h: &HandOver,
-    ) -> Result<(Option<&Task>, Vec<StageFailure>), PlannerError> {
+        h: &HandOverOf<S>,
+    ) -> Result<(Option<&S::Task>, Vec<StageFailure>), PlannerError> {
         let out = self.estimate_task(h).await;
         if let Ok((task, failures)) = &out {
             self.emit(|| PlanEvent::TaskEstimated {
-                task: task.map(|t| t.name.clone()),
+                task: task.map(|t| self.scenario.task_name(t).to_string()),
                 failures: failures.clone(),
             });
         }
@@ -118,12 +162,12 @@ impl Pipeline {
     /// State estimation, reported when it is done.
     async fn estimate_state_reported(
         &self,
-        h: &HandOver,
-    ) -> Result<(Option<State>, Vec<StageFailure>), PlannerError> {
+        h: &HandOverOf<S>,
+    ) -> Result<(Option<S::State>, Vec<StageFailure>), PlannerError> {
         let out = self.estimate_state(h).await;
         if let Ok((state, failures)) = &out {
             self.emit(|| PlanEvent::StateEstimated {
-                state: *state,
+                state: state.clone(),
                 failures: failures.clone(),
             });
         }
@@ -160,7 +204,13 @@ impl Pipeline {
     /// further on, never back, so truncation keeps it whatever comes next. The steps up
     /// to the first state that gets closer to the goal than every state before it are
     /// thus reported while the rest of the rollout is still being propagated.
-    fn report_final(&self, task: &Task, trace: &RolloutTrace, reported: &mut usize, base: usize) {
+    fn report_final(
+        &self,
+        task: &S::Task,
+        trace: &RolloutTraceOf<S>,
+        reported: &mut usize,
+        base: usize,
+    ) {
         if self.events.is_none() {
             return;
         }
@@ -173,14 +223,15 @@ impl Pipeline {
             ) else {
                 break;
             };
-            let params = params_between(before, step, after);
+            let params = params_between(self.scenario.as_ref(), before, step, after);
+            let flagged = params.is_none();
             self.emit(|| PlanEvent::Step {
                 index: base + i,
-                step: *step,
+                step: step.clone(),
                 params,
-                flagged: params.is_none(),
-                state: Some(*after),
-                d_t: Some(task.distance(after)),
+                flagged,
+                state: Some(after.clone()),
+                d_t: Some(self.d(task, after)),
             });
             *reported = i + 1;
         }
@@ -211,7 +262,7 @@ impl Pipeline {
             c.max_tokens
                 .map_or("per stage (defaults)".to_string(), |t| t.to_string()),
         );
-        put("tasks", self.tasks.scenario.clone());
+        put("tasks", self.scenario.name().to_string());
         // Named only when set, so results of the unablated method keep their options.
         if c.given_task {
             put("given_task", "ground truth".into());
@@ -231,14 +282,14 @@ impl Pipeline {
             if c.state_text != StateText::Json {
                 put("state_text", c.state_text.to_string());
             }
-            let solve = hybrid_solve_options();
-            put(
-                "planner",
-                format!(
-                    "optimal A* ({:?} arms, max {} expansions)",
-                    solve.arms, solve.max_expansions
-                ),
-            );
+            let bounds = self
+                .scenario
+                .solve_option_texts(&S::SolveOptions::default())
+                .into_iter()
+                .map(|(k, v)| format!("{k} {v}"))
+                .collect::<Vec<_>>()
+                .join(", ");
+            put("planner", format!("optimal A* ({bounds})"));
         }
         if method == "step-verified" {
             put(
@@ -262,7 +313,7 @@ impl Pipeline {
         o
     }
 
-    fn empty_result(&self, method: &str) -> PlanResult {
+    fn empty_result(&self, method: &str) -> PlanResultOf<S> {
         PlanResult {
             method: method.to_string(),
             task: None,
@@ -281,7 +332,7 @@ impl Pipeline {
 
     /// STEP on one hand-over. Stage failures are in [`PlanResult::failures`]; an `Err`
     /// only for a broken template.
-    pub async fn run_step(&self, h: &HandOver) -> Result<PlanResult, PlannerError> {
+    pub async fn run_step(&self, h: &HandOverOf<S>) -> Result<PlanResultOf<S>, PlannerError> {
         self.run_rollouts(h, false).await
     }
 
@@ -292,7 +343,10 @@ impl Pipeline {
     /// of the answer the rules reject again ends the rollout's plan before it. Each
     /// rejection is in [`crate::RolloutTrace::verification`]; the re-ask is a call of
     /// stage [`stage::ACTION_CORRECTION`](crate::stage::ACTION_CORRECTION).
-    pub async fn run_step_verified(&self, h: &HandOver) -> Result<PlanResult, PlannerError> {
+    pub async fn run_step_verified(
+        &self,
+        h: &HandOverOf<S>,
+    ) -> Result<PlanResultOf<S>, PlannerError> {
         self.run_rollouts(h, true).await
     }
 
@@ -304,7 +358,7 @@ impl Pipeline {
     /// unreachable from it) is a [`FailureKind::Unsolvable`] failure of stage
     /// [`stage::SYMBOLIC_PLANNING`](crate::stage::SYMBOLIC_PLANNING) that keeps the
     /// state and the reason; the plan is then empty, and says why.
-    pub async fn run_hybrid(&self, h: &HandOver) -> Result<PlanResult, PlannerError> {
+    pub async fn run_hybrid(&self, h: &HandOverOf<S>) -> Result<PlanResultOf<S>, PlannerError> {
         check_png(&h.image_png)?;
         let mut out = self.empty_result("hybrid");
         let (task, state) = if self.config.schedule == Schedule::Sequential {
@@ -320,34 +374,42 @@ impl Pipeline {
         let (state, mut f2) = state?;
         out.failures.append(&mut f1);
         out.failures.append(&mut f2);
-        out.task = task.as_ref().map(|t| t.name.clone());
-        out.state = state;
+        out.task = task
+            .as_ref()
+            .map(|t| self.scenario.task_name(t).to_string());
+        out.state = state.clone();
         let (Some(task), Some(state)) = (task, state) else {
             return Ok(out);
         };
-        match solve(&state, &task.relabeled, &hybrid_solve_options()) {
+        match self
+            .scenario
+            .solve(&state, task, &S::SolveOptions::default())
+        {
             Ok(plan) => {
-                out.d_t = plan.states.iter().map(|s| task.distance(s)).collect();
-                out.params = plan.params.iter().copied().map(Some).collect();
+                out.d_t = plan.states.iter().map(|s| self.d(task, s)).collect();
+                out.params = plan.params.into_iter().map(Some).collect();
                 out.steps = plan.steps;
                 out.states = plan.states;
                 // The symbolic plan is final at once: every step is reported together.
                 for (index, step) in out.steps.iter().enumerate() {
-                    let after = out.states.get(index + 1).copied();
+                    let after = out.states.get(index + 1).cloned();
                     self.emit(|| PlanEvent::Step {
                         index,
-                        step: *step,
-                        params: out.params.get(index).copied().flatten(),
+                        step: step.clone(),
+                        params: out.params.get(index).cloned().flatten(),
                         flagged: false,
+                        d_t: after.as_ref().map(|a| self.d(task, a)),
                         state: after,
-                        d_t: after.map(|a| task.distance(&a)),
                     });
                 }
             }
             Err(e) => out.failures.push(StageFailure {
                 stage: crate::config::stage::SYMBOLIC_PLANNING.to_string(),
-                error: format!("no plan to {} from the estimated state: {e}", task.name),
-                raw_output: Some(state.to_json_pretty()),
+                error: format!(
+                    "no plan to {} from the estimated state: {e}",
+                    self.scenario.task_name(task)
+                ),
+                raw_output: Some(self.scenario.state_json(&state)),
                 asks: 0,
                 kind: FailureKind::Unsolvable,
             }),
@@ -355,7 +417,11 @@ impl Pipeline {
         Ok(out)
     }
 
-    async fn run_rollouts(&self, h: &HandOver, verify: bool) -> Result<PlanResult, PlannerError> {
+    async fn run_rollouts(
+        &self,
+        h: &HandOverOf<S>,
+        verify: bool,
+    ) -> Result<PlanResultOf<S>, PlannerError> {
         check_png(&h.image_png)?;
         let mut out = self.empty_result(if verify { "step-verified" } else { "step" });
         let (task, state, first) = match self.config.schedule {
@@ -393,8 +459,10 @@ impl Pipeline {
         let (state, mut f2) = state?;
         out.failures.append(&mut f1);
         out.failures.append(&mut f2);
-        out.task = task.as_ref().map(|t| t.name.clone());
-        out.state = state;
+        out.task = task
+            .as_ref()
+            .map(|t| self.scenario.task_name(t).to_string());
+        out.state = state.clone();
         let (Some(task), Some(state)) = (task, state) else {
             return Ok(out);
         };
@@ -408,19 +476,19 @@ impl Pipeline {
 
     /// The AntGPT-style baseline: task estimation, then one action prediction; no
     /// state, no assistance parameters.
-    pub async fn run_baseline(&self, h: &HandOver) -> Result<PlanResult, PlannerError> {
+    pub async fn run_baseline(&self, h: &HandOverOf<S>) -> Result<PlanResultOf<S>, PlannerError> {
         check_png(&h.image_png)?;
         let mut out = self.empty_result("baseline");
         let (task, mut f) = self.estimate_task_reported(h).await?;
         out.failures.append(&mut f);
         let Some(task) = task else { return Ok(out) };
-        out.task = Some(task.name.clone());
+        out.task = Some(self.scenario.task_name(task).to_string());
         match self.predict_actions(task, &h.actions, None).await? {
             Ok(steps) => {
                 for (index, step) in steps.iter().enumerate() {
                     self.emit(|| PlanEvent::Step {
                         index,
-                        step: *step,
+                        step: step.clone(),
                         params: None,
                         flagged: false,
                         state: None,
@@ -437,21 +505,21 @@ impl Pipeline {
 
     async fn rollouts(
         &self,
-        h: &HandOver,
-        task: &Task,
-        estimated: State,
-        mut first: Option<Result<Vec<StepAction>, StageFailure>>,
+        h: &HandOverOf<S>,
+        task: &S::Task,
+        estimated: S::State,
+        mut first: Option<Result<Vec<S::Step>, StageFailure>>,
         verify: bool,
-        out: &mut PlanResult,
+        out: &mut PlanResultOf<S>,
     ) -> Result<(), PlannerError> {
         let mut history = h.actions.clone();
         let mut current = estimated;
-        out.states.push(current);
-        out.d_t.push(task.distance(&current));
+        out.states.push(current.clone());
+        out.d_t.push(self.d(task, &current));
         // Speculative schedules: queries in flight or done, by request, across rollouts.
         let mut prefetch = Prefetch::default();
         for rollout in 0..self.config.max_rollouts {
-            if task.distance(&current) == 0 {
+            if self.d(task, &current) == 0 {
                 break;
             }
             // `first` is the prediction for the hand-over history, made early by the
@@ -467,7 +535,7 @@ impl Pipeline {
                 None if self.config.schedule == Schedule::Streaming
                     && self.config.propagation != Propagation::Batched =>
                 {
-                    self.predict_streamed(task, &history, current, &mut prefetch)
+                    self.predict_streamed(task, &history, current.clone(), &mut prefetch)
                         .await?
                 }
                 None => self.predict_actions(task, &history, None).await?,
@@ -482,9 +550,9 @@ impl Pipeline {
             let mut trace = RolloutTrace {
                 history_len: history.len(),
                 predicted: predicted.clone(),
-                states: vec![current],
+                states: vec![current.clone()],
                 descriptions: Vec::new(),
-                d_t: vec![task.distance(&current)],
+                d_t: vec![self.d(task, &current)],
                 kept: 0,
                 stopped_early: false,
                 rejected: Vec::new(),
@@ -497,7 +565,13 @@ impl Pipeline {
             // Steps of this rollout already reported final (see `report_final`).
             let mut reported = 0;
             if self.config.schedule.speculative() && rollout + 1 < self.config.max_rollouts {
-                self.speculate_next_rollout(task, &history, current, &predicted, &mut prefetch);
+                self.speculate_next_rollout(
+                    task,
+                    &history,
+                    current.clone(),
+                    &predicted,
+                    &mut prefetch,
+                );
             }
             if self.config.propagation == Propagation::Batched {
                 // Batched: the whole rollout in one answer; under verification, the
@@ -506,15 +580,15 @@ impl Pipeline {
                 let mut from = 0;
                 loop {
                     let mut hist = history.clone();
-                    hist.extend(predicted.iter().take(from).copied());
-                    let start = trace.states.last().copied().unwrap_or(current);
+                    hist.extend(predicted.iter().take(from).cloned());
+                    let start = trace.states.last().cloned().unwrap_or(current.clone());
                     let rest = predicted.get(from..).unwrap_or_default();
                     let batch = self.propagate_batched(task, &hist, &start, rest);
                     match prefetch.alongside(batch).await? {
                         Ok(list) => {
                             for p in list {
                                 trace.descriptions.push(p.description);
-                                trace.d_t.push(task.distance(&p.state));
+                                trace.d_t.push(self.d(task, &p.state));
                                 trace.states.push(p.state);
                             }
                         }
@@ -529,7 +603,7 @@ impl Pipeline {
                     }
                     let bad = (from..predicted.len()).find_map(|j| {
                         let (state, action) = (trace.states.get(j)?, predicted.get(j)?);
-                        violation(state, action).map(|v| (j, *state, v))
+                        self.violation(state, action).map(|v| (j, state.clone(), v))
                     });
                     let Some((j, before, violation)) = bad else {
                         break;
@@ -538,7 +612,7 @@ impl Pipeline {
                     trace.d_t.truncate(j + 1);
                     trace.descriptions.truncate(j);
                     let mut hist = history.clone();
-                    hist.extend(predicted.iter().take(j).copied());
+                    hist.extend(predicted.iter().take(j).cloned());
                     let verdict = self
                         .verify_reject(
                             task,
@@ -568,13 +642,13 @@ impl Pipeline {
             // Batched: nothing left to propagate one by one.
             let batched = self.config.propagation == Propagation::Batched;
             let mut j = 0;
-            while let Some(action) = predicted.get(j).copied().filter(|_| !batched) {
+            while let Some(action) = predicted.get(j).cloned().filter(|_| !batched) {
                 if self.config.early_stop && trace.d_t.last() == Some(&0) {
                     trace.stopped_early = j < predicted.len();
                     break;
                 }
-                let before = trace.states.last().copied().unwrap_or(current);
-                if verify && let Some(v) = violation(&before, &action) {
+                let before = trace.states.last().cloned().unwrap_or(current.clone());
+                if verify && let Some(v) = self.violation(&before, &action) {
                     let verdict = self
                         .verify_reject(
                             task,
@@ -601,15 +675,15 @@ impl Pipeline {
                 let answer = if self.config.schedule.speculative() {
                     let key = PropKey {
                         history: prop_history.clone(),
-                        state: before,
-                        action,
+                        state: before.clone(),
+                        action: action.clone(),
                     };
                     if !prefetch.has(&key) {
                         // A wrong guess or the end of the guessed path: drop what is in
                         // flight and guess again from the model's state.
                         prefetch.cancel_running();
                         let rest = predicted.get(j..).unwrap_or_default();
-                        self.speculate(task, &prop_history, before, rest, &mut prefetch);
+                        self.speculate(task, &prop_history, before.clone(), rest, &mut prefetch);
                     }
                     match prefetch.take(&key).await {
                         Some(answer) => answer,
@@ -627,7 +701,7 @@ impl Pipeline {
                             trace.rejected.push(j);
                         }
                         trace.descriptions.push(p.description);
-                        trace.d_t.push(task.distance(&p.state));
+                        trace.d_t.push(self.d(task, &p.state));
                         trace.states.push(p.state);
                         prop_history.push(action);
                         self.report_final(task, &trace, &mut reported, out.steps.len());
@@ -653,17 +727,17 @@ impl Pipeline {
                 ) else {
                     break;
                 };
-                let params = params_between(before, step, after);
+                let params = params_between(self.scenario.as_ref(), before, step, after);
                 if params.is_none() {
                     out.flags.push(out.steps.len());
                 }
-                out.steps.push(*step);
+                out.steps.push(step.clone());
                 out.params.push(params);
-                out.states.push(*after);
-                out.d_t.push(task.distance(after));
+                out.states.push(after.clone());
+                out.d_t.push(self.d(task, after));
             }
-            history.extend(predicted.iter().take(kept).copied());
-            current = trace.states.get(kept).copied().unwrap_or(current);
+            history.extend(predicted.iter().take(kept).cloned());
+            current = trace.states.get(kept).cloned().unwrap_or(current);
             self.emit(|| PlanEvent::Rollout {
                 index: out.rollouts.len(),
                 trace: trace.clone(),
@@ -689,30 +763,30 @@ enum Verdict {
     Failed(StageFailure),
 }
 
-impl Pipeline {
+impl<S: Scenario> Pipeline<S> {
     /// `step-verified`: the rules reject `predicted[j]` from `before` (reached after
     /// `history`) because of `violation`. The first time in a rollout, the model is
     /// asked once for the remaining steps from there; after that, the plan is cut.
     #[allow(clippy::too_many_arguments)]
     async fn verify_reject(
         &self,
-        task: &Task,
-        history: &[StepAction],
-        before: &State,
+        task: &S::Task,
+        history: &[S::Step],
+        before: &S::State,
         j: usize,
         violation: String,
-        predicted: &mut Vec<StepAction>,
+        predicted: &mut Vec<S::Step>,
         corrected: &mut bool,
-        trace: &mut RolloutTrace,
+        trace: &mut RolloutTraceOf<S>,
     ) -> Result<Verdict, PlannerError> {
-        let dropped: Vec<StepAction> = predicted.get(j..).unwrap_or_default().to_vec();
-        let Some(&action) = dropped.first() else {
+        let dropped: Vec<S::Step> = predicted.get(j..).unwrap_or_default().to_vec();
+        let Some(action) = dropped.first().cloned() else {
             return Ok(Verdict::Cut);
         };
         let reasked = !*corrected;
         trace.verification.push(Verification {
             step: j,
-            action,
+            action: action.clone(),
             violation: violation.clone(),
             dropped,
             reasked,
@@ -736,22 +810,18 @@ impl Pipeline {
         trace.predicted = predicted.clone();
         Ok(verdict)
     }
-}
 
-/// Why the world rules reject `action` from `state` (None: it has an outcome).
-fn violation(state: &State, action: &StepAction) -> Option<String> {
-    if !outcomes(state, action).is_empty() {
-        return None;
+    /// Why the world rules reject `action` from `state` (None: it has an outcome).
+    fn violation(&self, state: &S::State, action: &S::Step) -> Option<String> {
+        if !self.scenario.outcomes(state, action).is_empty() {
+            return None;
+        }
+        Some(
+            self.scenario
+                .explain(state, action)
+                .unwrap_or_else(|| "no outcome under the world rules".to_string()),
+        )
     }
-    Some(explain(state, action).map_or_else(
-        || "no outcome under the world rules".to_string(),
-        |v| v.to_string(),
-    ))
-}
-
-/// The symbolic planner's bounds for `hybrid`: the oracle's.
-fn hybrid_solve_options() -> SolveOptions {
-    SolveOptions::default()
 }
 
 /// The failure of a stage asked to take a given value (an ablation) from a hand-over
@@ -783,19 +853,15 @@ fn check_png(png: &[u8]) -> Result<(), PlannerError> {
 
 /// One propagated action: the change in words and the next state.
 #[derive(Debug, Clone)]
-pub(super) struct Propagated {
+pub(super) struct Propagated<St> {
     pub(super) description: String,
-    pub(super) state: State,
+    pub(super) state: St,
     /// Rule-guided propagation: the rules reject the action (no call was made; the
     /// state is unchanged).
     pub(super) rejected: bool,
 }
 
-pub(super) fn texts(steps: &[StepAction]) -> Vec<String> {
-    steps.iter().map(ToString::to_string).collect()
-}
-
-fn pool_digest(pool: &ExamplePool) -> String {
+fn pool_digest<St, Sp>(pool: &crate::input::ExamplePool<St, Sp>) -> String {
     use sha2::{Digest, Sha256};
     let mut h = Sha256::new();
     for e in &pool.examples {

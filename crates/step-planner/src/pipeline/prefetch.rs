@@ -8,8 +8,7 @@ use futures_util::StreamExt;
 use futures_util::future::BoxFuture;
 use futures_util::stream::FuturesUnordered;
 use step_llm::Delta;
-use step_world::solver::best_outcome;
-use step_world::{Arms, State, StepAction, Task};
+use step_scenario::Scenario;
 
 use super::{Pipeline, Propagated};
 use crate::config::Propagation;
@@ -18,21 +17,21 @@ use crate::result::StageFailure;
 use crate::rollout::keep_until_first_min;
 use crate::stream::{AgreedSteps, Streamed};
 
-impl Pipeline {
+impl<S: Scenario> Pipeline<S> {
     /// Propagation of `actions` from `state`, all put in flight at once in `prefetch`,
     /// along the guessed states ([`guess_state`]). With early stop the guessed path ends
     /// at the first guessed state at the goal (the sequential loop does not propagate
     /// from there; `state` itself is not one, the loop checked it).
     pub(super) fn speculate<'a>(
         &'a self,
-        task: &'a Task,
-        history: &[StepAction],
-        state: State,
-        actions: &[StepAction],
-        prefetch: &mut Prefetch<'a>,
+        task: &'a S::Task,
+        history: &[S::Step],
+        state: S::State,
+        actions: &[S::Step],
+        prefetch: &mut Prefetch<'a, S>,
     ) {
         let mut guess = Guess::new(history, state);
-        for action in actions.iter().copied() {
+        for action in actions.iter().cloned() {
             if !self.guess_next(task, &mut guess, action, prefetch) {
                 break;
             }
@@ -46,29 +45,29 @@ impl Pipeline {
     /// exactly the guess.
     pub(super) fn speculate_next_rollout<'a>(
         &'a self,
-        task: &'a Task,
-        history: &[StepAction],
-        state: State,
-        predicted: &[StepAction],
-        prefetch: &mut Prefetch<'a>,
+        task: &'a S::Task,
+        history: &[S::Step],
+        state: S::State,
+        predicted: &[S::Step],
+        prefetch: &mut Prefetch<'a, S>,
     ) {
-        let mut d_t = vec![task.distance(&state)];
+        let mut d_t = vec![self.d(task, &state)];
         let mut at = state;
         let mut hist = history.to_vec();
         for action in predicted {
             if self.config.early_stop && d_t.last() == Some(&0) {
                 break;
             }
-            at = guess_state(task, self.config.propagation, &hist, &at, action);
-            hist.push(*action);
-            d_t.push(task.distance(&at));
+            at = self.guess_state(task, &hist, &at, action);
+            hist.push(action.clone());
+            d_t.push(self.d(task, &at));
         }
         let kept = keep_until_first_min(&d_t);
         if kept == 0 || d_t.get(kept) == Some(&0) {
             return;
         }
-        let mut next: Vec<StepAction> = history.to_vec();
-        next.extend(predicted.iter().take(kept).copied());
+        let mut next: Vec<S::Step> = history.to_vec();
+        next.extend(predicted.iter().take(kept).cloned());
         let asked = next.clone();
         prefetch.start_prediction(
             next,
@@ -80,34 +79,29 @@ impl Pipeline {
     /// the guess by the rules; false once the guessed path has ended.
     fn guess_next<'a>(
         &'a self,
-        task: &'a Task,
-        guess: &mut Guess,
-        action: StepAction,
-        prefetch: &mut Prefetch<'a>,
+        task: &'a S::Task,
+        guess: &mut Guess<S>,
+        action: S::Step,
+        prefetch: &mut Prefetch<'a, S>,
     ) -> bool {
-        let Some(s) = guess.at else { return false };
-        if self.config.early_stop && task.distance(&s) == 0 && guess.history.len() > guess.start {
-            guess.at = None;
+        let Some(s) = guess.at.take() else {
+            return false;
+        };
+        if self.config.early_stop && self.d(task, &s) == 0 && guess.history.len() > guess.start {
             return false;
         }
         let asked = guess.history.clone();
         let key = PropKey {
             history: asked.clone(),
-            state: s,
-            action,
+            state: s.clone(),
+            action: action.clone(),
         };
+        guess.at = Some(self.guess_state(task, &guess.history, &s, &action));
+        guess.history.push(action.clone());
         prefetch.start(
             key,
             Box::pin(async move { self.propagate(task, &asked, &s, &action).await }),
         );
-        guess.at = Some(guess_state(
-            task,
-            self.config.propagation,
-            &guess.history,
-            &s,
-            &action,
-        ));
-        guess.history.push(action);
         true
     }
 
@@ -115,22 +109,26 @@ impl Pipeline {
     /// guessed states from `state`) while it is still being generated.
     pub(super) async fn predict_streamed<'a>(
         &'a self,
-        task: &'a Task,
-        history: &[StepAction],
-        state: State,
-        prefetch: &mut Prefetch<'a>,
-    ) -> Result<Result<Vec<StepAction>, StageFailure>, PlannerError> {
+        task: &'a S::Task,
+        history: &[S::Step],
+        state: S::State,
+        prefetch: &mut Prefetch<'a, S>,
+    ) -> Result<Result<Vec<S::Step>, StageFailure>, PlannerError> {
         use std::future::Future;
         use std::task::Poll;
         let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
-        let agreed = AgreedSteps::new(usize::try_from(self.config.n).unwrap_or(1), tx);
+        let agreed = AgreedSteps::new(
+            std::sync::Arc::clone(&self.scenario),
+            usize::try_from(self.config.n).unwrap_or(1),
+            tx,
+        );
         let sink = move |d: Delta<'_>| agreed.push(d);
         let prediction = self.predict_actions(task, history, Some(&sink));
         let mut prediction = std::pin::pin!(prediction);
-        let mut guess = Guess::new(history, state);
-        enum Event<T> {
+        let mut guess = Guess::new(history, state.clone());
+        enum Event<T, Sp> {
             Done(T),
-            Announced(Streamed),
+            Announced(Streamed<Sp>),
         }
         loop {
             let event = std::future::poll_fn(|cx| {
@@ -150,11 +148,11 @@ impl Pipeline {
                     // speculative schedule sends a whole prediction's (the announced
                     // ones are in flight already: same keys).
                     if let Ok(Ok(steps)) = &p {
-                        self.speculate(task, history, state, steps, prefetch);
+                        self.speculate(task, history, state.clone(), steps, prefetch);
                     }
                     return p;
                 }
-                Event::Announced(Streamed::Restart) => guess = Guess::new(history, state),
+                Event::Announced(Streamed::Restart) => guess = Guess::new(history, state.clone()),
                 Event::Announced(Streamed::Step(step)) => {
                     self.guess_next(task, &mut guess, step, prefetch);
                 }
@@ -164,23 +162,38 @@ impl Pipeline {
 }
 
 /// A propagation request: exactly what [`Pipeline::propagate`] is asked.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub(super) struct PropKey {
-    pub(super) history: Vec<StepAction>,
-    pub(super) state: State,
-    pub(super) action: StepAction,
+pub(super) struct PropKey<S: Scenario> {
+    pub(super) history: Vec<S::Step>,
+    pub(super) state: S::State,
+    pub(super) action: S::Step,
+}
+
+impl<S: Scenario> Clone for PropKey<S> {
+    fn clone(&self) -> Self {
+        Self {
+            history: self.history.clone(),
+            state: self.state.clone(),
+            action: self.action.clone(),
+        }
+    }
+}
+
+impl<S: Scenario> PartialEq for PropKey<S> {
+    fn eq(&self, other: &Self) -> bool {
+        self.history == other.history && self.state == other.state && self.action == other.action
+    }
 }
 
 /// Where a guessed propagation path is: the history so far and the guessed state (None
 /// once the path has ended).
-struct Guess {
+struct Guess<S: Scenario> {
     start: usize,
-    history: Vec<StepAction>,
-    at: Option<State>,
+    history: Vec<S::Step>,
+    at: Option<S::State>,
 }
 
-impl Guess {
-    fn new(history: &[StepAction], state: State) -> Self {
+impl<S: Scenario> Guess<S> {
+    fn new(history: &[S::Step], state: S::State) -> Self {
         Self {
             start: history.len(),
             history: history.to_vec(),
@@ -264,27 +277,35 @@ impl<'a, K: PartialEq + Clone + Send + 'a, V: 'a> Pending<'a, K, V> {
 /// prefetched answer is never used for anything else. Dropping it, or
 /// [`Self::cancel_running`], cancels the calls still running: they leave no call record
 /// (a real endpoint may still bill them).
-#[derive(Default)]
-pub(super) struct Prefetch<'a> {
-    propagations: Pending<'a, PropKey, Answer>,
-    predictions: Pending<'a, Vec<StepAction>, Prediction>,
+pub(super) struct Prefetch<'a, S: Scenario> {
+    propagations: Pending<'a, PropKey<S>, Answer<S>>,
+    predictions: Pending<'a, Vec<S::Step>, Prediction<S>>,
 }
 
-impl<'a> Prefetch<'a> {
-    pub(super) fn has(&self, key: &PropKey) -> bool {
+impl<S: Scenario> Default for Prefetch<'_, S> {
+    fn default() -> Self {
+        Self {
+            propagations: Pending::default(),
+            predictions: Pending::default(),
+        }
+    }
+}
+
+impl<'a, S: Scenario> Prefetch<'a, S> {
+    pub(super) fn has(&self, key: &PropKey<S>) -> bool {
         self.propagations.has(key)
     }
 
     /// Puts the propagation `answer` in flight for `key`, unless it already is.
-    pub(super) fn start(&mut self, key: PropKey, answer: BoxFuture<'a, Answer>) {
+    pub(super) fn start(&mut self, key: PropKey<S>, answer: BoxFuture<'a, Answer<S>>) {
         self.propagations.start(key, answer);
     }
 
     /// Puts the action prediction after `history` in flight, unless it already is.
     pub(super) fn start_prediction(
         &mut self,
-        history: Vec<StepAction>,
-        answer: BoxFuture<'a, Prediction>,
+        history: Vec<S::Step>,
+        answer: BoxFuture<'a, Prediction<S>>,
     ) {
         self.predictions.start(history, answer);
     }
@@ -329,7 +350,7 @@ impl<'a> Prefetch<'a> {
 
     /// The propagation answer for `key`, waiting for it if it is running; None if it
     /// was never started (or was cancelled).
-    pub(super) async fn take(&mut self, key: &PropKey) -> Option<Answer> {
+    pub(super) async fn take(&mut self, key: &PropKey<S>) -> Option<Answer<S>> {
         if !self.propagations.has(key) {
             return None;
         }
@@ -339,7 +360,7 @@ impl<'a> Prefetch<'a> {
 
     /// The prefetched action prediction after `history`, waiting for it if it is
     /// running; None if none was started.
-    pub(super) async fn take_prediction(&mut self, history: &[StepAction]) -> Option<Prediction> {
+    pub(super) async fn take_prediction(&mut self, history: &[S::Step]) -> Option<Prediction<S>> {
         let key = history.to_vec();
         if !self.predictions.has(&key) {
             return None;
@@ -350,32 +371,37 @@ impl<'a> Prefetch<'a> {
 }
 
 /// The outcome of one action-prediction query.
-pub(super) type Prediction = Result<Result<Vec<StepAction>, StageFailure>, PlannerError>;
+pub(super) type Prediction<S> =
+    Result<Result<Vec<<S as Scenario>::Step>, StageFailure>, PlannerError>;
 
 /// The outcome of one propagation query.
-pub(super) type Answer = Result<Result<Propagated, StageFailure>, PlannerError>;
+pub(super) type Answer<S> =
+    Result<Result<Propagated<<S as Scenario>::State>, StageFailure>, PlannerError>;
 
-/// The guess of the state the model gives after `action` (taken after `history`): the
-/// outcome an optimal builder of the task would pick (the rule the simulated model
-/// follows too), or, when the rules reject the action, the blocks unchanged (what a
-/// model answers for an action that cannot be executed: "nothing changes"), with the
-/// arms the parser gives a free-form answer ([`Arms::after`] the history) or, in
-/// rule-guided propagation, the state exactly as it was. A guess only decides what is
-/// sent early; an answer is used only for the request the loop itself would send.
-fn guess_state(
-    task: &Task,
-    propagation: Propagation,
-    history: &[StepAction],
-    state: &State,
-    action: &StepAction,
-) -> State {
-    match best_outcome(&task.relabeled, state, action) {
-        Some(next) => next,
-        None if propagation == Propagation::RuleGuided => *state,
-        None => {
-            let mut after = history.to_vec();
-            after.push(*action);
-            state.with_arms(Arms::after(&after))
+impl<S: Scenario> Pipeline<S> {
+    /// The guess of the state the model gives after `action` (taken after `history`):
+    /// the outcome an optimal builder of the task would pick (the rule the simulated
+    /// model follows too), or, when the rules reject the action, the objects unchanged
+    /// (what a model answers for an action that cannot be executed: "nothing
+    /// changes"), with the hidden part the parser gives a free-form answer (implied by
+    /// the history) or, in rule-guided propagation, the state exactly as it was. A
+    /// guess only decides what is sent early; an answer is used only for the request
+    /// the loop itself would send.
+    fn guess_state(
+        &self,
+        task: &S::Task,
+        history: &[S::Step],
+        state: &S::State,
+        action: &S::Step,
+    ) -> S::State {
+        match self.scenario.best_outcome(task, state, action) {
+            Some(next) => next,
+            None if self.config.propagation == Propagation::RuleGuided => state.clone(),
+            None => {
+                let mut after = history.to_vec();
+                after.push(action.clone());
+                self.scenario.with_hidden_after(state, &after)
+            }
         }
     }
 }

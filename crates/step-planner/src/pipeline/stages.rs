@@ -10,14 +10,12 @@ use futures_util::future::join_all;
 use serde::Serialize;
 use serde_json::json;
 use step_llm::{ChatRequest, Delta, DeltaSink, Message};
-use step_world::rules::explain;
-use step_world::{BlockId, State, StepAction, Task, outcomes, schema};
+use step_scenario::Scenario;
 
-use super::{Pipeline, Propagated, no_ground_truth, texts};
+use super::{Pipeline, Propagated, no_ground_truth};
 use crate::config::{Propagation, Schedule, StateEstimation, StateText, default_max_tokens, stage};
-use crate::describe::describe_change;
 use crate::error::{ParseError, PlannerError};
-use crate::input::{Example, HandOver};
+use crate::input::{ExampleOf, HandOverOf};
 use crate::parse::{
     parse_actions, parse_batched, parse_choice, parse_fused, parse_state_as, parse_task, parse_text,
 };
@@ -35,19 +33,20 @@ pub(super) struct Ask<'a, T> {
     sink: Option<DeltaSink<'a>>,
 }
 
-impl Pipeline {
+impl<S: Scenario> Pipeline<S> {
     /// Task estimation: the task (validated against the task list) or failures.
     pub(super) async fn estimate_task(
         &self,
-        h: &HandOver,
-    ) -> Result<(Option<&Task>, Vec<StageFailure>), PlannerError> {
+        h: &HandOverOf<S>,
+    ) -> Result<(Option<&S::Task>, Vec<StageFailure>), PlannerError> {
+        let scn = self.scenario.as_ref();
         if self.config.given_task {
             return Ok(match &h.given_task {
-                Some(name) => (self.tasks.get(name).ok(), Vec::new()),
+                Some(name) => (scn.find_task(name).ok(), Vec::new()),
                 None => (None, vec![no_ground_truth(stage::TASK_ESTIMATION)]),
             });
         }
-        let names = self.tasks.names();
+        let names = scn.task_names();
         let examples = self
             .pool
             .for_task_estimation(&names, self.config.task_examples);
@@ -56,17 +55,17 @@ impl Pipeline {
             images.insert(format!("example_{i}"), e.image_png.clone());
         }
         let ctx = json!({
-            "tasks": self.tasks.tasks.iter()
-                .map(|t| json!({"name": t.name, "description": t.description}))
+            "tasks": scn.tasks().iter()
+                .map(|t| json!({"name": scn.task_name(t), "description": scn.task_description(t)}))
                 .collect::<Vec<_>>(),
             "examples": examples.iter()
-                .map(|e| json!({"actions": texts(&e.actions), "task": e.task}))
+                .map(|e| json!({"actions": self.texts(&e.actions), "task": e.task}))
                 .collect::<Vec<_>>(),
-            "actions": texts(&h.actions),
+            "actions": self.texts(&h.actions),
         });
         let message = self.prompts.render("task_estimation.j2", &ctx, &images)?;
-        let tasks = Arc::clone(&self.tasks);
-        let parse = move |raw: &str| parse_task(&tasks, raw);
+        let tasks = Arc::clone(&self.scenario);
+        let parse = move |raw: &str| parse_task(tasks.as_ref(), raw);
         let answer = self
             .ask(Ask {
                 stage: stage::TASK_ESTIMATION,
@@ -77,7 +76,7 @@ impl Pipeline {
             })
             .await;
         Ok(match answer {
-            Ok(name) => (self.tasks.get(&name).ok(), Vec::new()),
+            Ok(name) => (scn.find_task(&name).ok(), Vec::new()),
             Err(f) => (None, vec![f]),
         })
     }
@@ -85,11 +84,11 @@ impl Pipeline {
     /// State generation: regions, five concurrent block questions, JSON formatting.
     pub(super) async fn estimate_state(
         &self,
-        h: &HandOver,
-    ) -> Result<(Option<State>, Vec<StageFailure>), PlannerError> {
+        h: &HandOverOf<S>,
+    ) -> Result<(Option<S::State>, Vec<StageFailure>), PlannerError> {
         if self.config.given_state {
-            return Ok(match h.given_state {
-                Some(state) => (Some(state), Vec::new()),
+            return Ok(match &h.given_state {
+                Some(state) => (Some(state.clone()), Vec::new()),
                 None => (None, vec![no_ground_truth(stage::STATE_FORMAT)]),
             });
         }
@@ -102,13 +101,14 @@ impl Pipeline {
         let ctx = json!({
             "compact": text == StateText::Compact,
             "examples": examples.iter()
-                .map(|e| json!({"state_text": e.current_state().map(|s| text.render(s))}))
+                .map(|e| json!({"state_text": e.current_state().map(|s| text.render(self.scenario.as_ref(), s))}))
                 .collect::<Vec<_>>(),
         });
         if self.config.state_estimation == StateEstimation::OneCall {
             let message = self.prompts.render("state_direct.j2", &ctx, &images)?;
             let history = h.actions.clone();
-            let parse = move |raw: &str| parse_state_as(raw, &history, text);
+            let scn = Arc::clone(&self.scenario);
+            let parse = move |raw: &str| parse_state_as(scn.as_ref(), raw, &history, text);
             let state = self
                 .ask(Ask {
                     stage: stage::STATE_DIRECT,
@@ -140,8 +140,8 @@ impl Pipeline {
 
         let current = BTreeMap::from([("current".to_string(), h.image_png.clone())]);
         let mut questions = Vec::new();
-        for b in BlockId::ALL {
-            let ctx = json!({"regions": regions, "block": b.number()});
+        for object in self.scenario.objects() {
+            let ctx = json!({"regions": regions, "object": object});
             let message = self.prompts.render("block_question.j2", &ctx, &current)?;
             questions.push(self.ask(Ask {
                 stage: stage::BLOCK_QUESTION,
@@ -178,15 +178,16 @@ impl Pipeline {
         let ctx = json!({
             "compact": text == StateText::Compact,
             "regions": regions,
-            "blocks": descriptions.iter().enumerate()
-                .map(|(i, d)| json!({"block": i + 1, "description": d}))
+            "objects": self.scenario.objects().iter().zip(&descriptions)
+                .map(|(o, d)| json!({"object": o, "description": d}))
                 .collect::<Vec<_>>(),
         });
         let message = self
             .prompts
             .render("state_format.j2", &ctx, &BTreeMap::new())?;
         let history = h.actions.clone();
-        let parse = move |raw: &str| parse_state_as(raw, &history, text);
+        let scn = Arc::clone(&self.scenario);
+        let parse = move |raw: &str| parse_state_as(scn.as_ref(), raw, &history, text);
         let state = self
             .ask(Ask {
                 stage: stage::STATE_FORMAT,
@@ -205,22 +206,24 @@ impl Pipeline {
     /// Action prediction for `task` after `history` (text only).
     pub(super) async fn predict_actions(
         &self,
-        task: &Task,
-        history: &[StepAction],
+        task: &S::Task,
+        history: &[S::Step],
         sink: Option<DeltaSink<'_>>,
-    ) -> Result<Result<Vec<StepAction>, StageFailure>, PlannerError> {
-        let examples = self.pool.for_task(&task.name, self.config.action_examples);
+    ) -> Result<Result<Vec<S::Step>, StageFailure>, PlannerError> {
+        let name = self.scenario.task_name(task);
+        let examples = self.pool.for_task(name, self.config.action_examples);
         let ctx = json!({
-            "task": task.name,
+            "task": name,
             "examples": examples.iter()
-                .map(|e| json!({"actions": texts(&e.actions), "remaining": texts(&e.remaining)}))
+                .map(|e| json!({"actions": self.texts(&e.actions), "remaining": self.texts(&e.remaining)}))
                 .collect::<Vec<_>>(),
-            "history": texts(history),
+            "history": self.texts(history),
         });
         let message = self
             .prompts
             .render("action_prediction.j2", &ctx, &BTreeMap::new())?;
-        let parse = parse_plan;
+        let scn = self.scenario.as_ref();
+        let parse = |raw: &str| parse_plan(scn, raw);
         Ok(self
             .ask(Ask {
                 stage: stage::ACTION_PREDICTION,
@@ -236,25 +239,26 @@ impl Pipeline {
     /// from `state`, breaks the rules (`violation`); the remaining steps from `state`.
     pub(super) async fn correct_actions(
         &self,
-        task: &Task,
-        history: &[StepAction],
-        state: &State,
-        action: &StepAction,
+        task: &S::Task,
+        history: &[S::Step],
+        state: &S::State,
+        action: &S::Step,
         violation: &str,
-    ) -> Result<Result<Vec<StepAction>, StageFailure>, PlannerError> {
+    ) -> Result<Result<Vec<S::Step>, StageFailure>, PlannerError> {
         let text = self.config.state_text;
+        let scn = self.scenario.as_ref();
         let ctx = json!({
-            "task": task.name,
+            "task": scn.task_name(task),
             "compact": text == StateText::Compact,
-            "history": texts(history),
-            "state_text": text.render(state),
-            "action": action.to_string(),
+            "history": self.texts(history),
+            "state_text": text.render(scn, state),
+            "action": scn.step_text(action),
             "violation": violation,
         });
         let message = self
             .prompts
             .render("action_correction.j2", &ctx, &BTreeMap::new())?;
-        let parse = parse_plan;
+        let parse = |raw: &str| parse_plan(scn, raw);
         Ok(self
             .ask(Ask {
                 stage: stage::ACTION_CORRECTION,
@@ -270,11 +274,11 @@ impl Pipeline {
     /// [`Propagation::Batched`], which [`Self::propagate_batched`] serves).
     pub(super) async fn propagate(
         &self,
-        task: &Task,
-        history: &[StepAction],
-        state: &State,
-        action: &StepAction,
-    ) -> Result<Result<Propagated, StageFailure>, PlannerError> {
+        task: &S::Task,
+        history: &[S::Step],
+        state: &S::State,
+        action: &S::Step,
+    ) -> Result<Result<Propagated<S::State>, StageFailure>, PlannerError> {
         match self.config.propagation {
             Propagation::TwoStep | Propagation::Batched => {
                 self.propagate_two_step(task, history, state, action).await
@@ -288,36 +292,38 @@ impl Pipeline {
     /// per-action queries).
     fn propagation_ctx(
         &self,
-        task: &Task,
-        history: &[StepAction],
-        state: &State,
-        action: Option<&StepAction>,
+        task: &S::Task,
+        history: &[S::Step],
+        state: &S::State,
+        action: Option<&S::Step>,
     ) -> serde_json::Value {
         let text = self.config.state_text;
+        let scn = self.scenario.as_ref();
+        let name = scn.task_name(task);
         let examples: Vec<serde_json::Value> = self
             .pool
-            .for_task(&task.name, self.config.propagation_examples)
+            .for_task(name, self.config.propagation_examples)
             .iter()
-            .filter_map(|e| transition_example(e, text))
+            .filter_map(|e| self.transition_example(e, text))
             .collect();
         json!({
-            "task": task.name,
+            "task": name,
             "compact": text == StateText::Compact,
             "examples": examples,
-            "history": texts(history),
-            "state_text": text.render(state),
-            "action": action.map(ToString::to_string),
+            "history": self.texts(history),
+            "state_text": text.render(scn, state),
+            "action": action.map(|a| scn.step_text(a)),
         })
     }
 
     /// The paper's propagation: the change in words, then the next state.
     async fn propagate_two_step(
         &self,
-        task: &Task,
-        history: &[StepAction],
-        state: &State,
-        action: &StepAction,
-    ) -> Result<Result<Propagated, StageFailure>, PlannerError> {
+        task: &S::Task,
+        history: &[S::Step],
+        state: &S::State,
+        action: &S::Step,
+    ) -> Result<Result<Propagated<S::State>, StageFailure>, PlannerError> {
         let text = self.config.state_text;
         let mut ctx = self.propagation_ctx(task, history, state, Some(action));
         let message = self
@@ -340,9 +346,10 @@ impl Pipeline {
         let message = self
             .prompts
             .render("propagation_state.j2", &ctx, &BTreeMap::new())?;
-        let mut after: Vec<StepAction> = history.to_vec();
-        after.push(*action);
-        let parse = move |raw: &str| parse_state_as(raw, &after, text);
+        let mut after: Vec<S::Step> = history.to_vec();
+        after.push(action.clone());
+        let scn = self.scenario.as_ref();
+        let parse = move |raw: &str| parse_state_as(scn, raw, &after, text);
         let next = self
             .ask(Ask {
                 stage: stage::PROPAGATION_STATE,
@@ -362,19 +369,20 @@ impl Pipeline {
     /// Fused propagation: the change and the next state in one answer.
     async fn propagate_fused(
         &self,
-        task: &Task,
-        history: &[StepAction],
-        state: &State,
-        action: &StepAction,
-    ) -> Result<Result<Propagated, StageFailure>, PlannerError> {
+        task: &S::Task,
+        history: &[S::Step],
+        state: &S::State,
+        action: &S::Step,
+    ) -> Result<Result<Propagated<S::State>, StageFailure>, PlannerError> {
         let text = self.config.state_text;
         let ctx = self.propagation_ctx(task, history, state, Some(action));
         let message = self
             .prompts
             .render("propagation_fused.j2", &ctx, &BTreeMap::new())?;
-        let mut after: Vec<StepAction> = history.to_vec();
-        after.push(*action);
-        let parse = move |raw: &str| parse_fused(raw, &after, text);
+        let mut after: Vec<S::Step> = history.to_vec();
+        after.push(action.clone());
+        let scn = self.scenario.as_ref();
+        let parse = move |raw: &str| parse_fused(scn, raw, &after, text);
         let answer = self
             .ask(Ask {
                 stage: stage::PROPAGATION_FUSED,
@@ -396,36 +404,38 @@ impl Pipeline {
     /// a call, one → taken without a call, several → the model picks one by number.
     async fn propagate_by_rules(
         &self,
-        task: &Task,
-        history: &[StepAction],
-        state: &State,
-        action: &StepAction,
-    ) -> Result<Result<Propagated, StageFailure>, PlannerError> {
-        let mut options: Vec<State> = Vec::new();
-        for (_, next) in outcomes(state, action) {
-            if !options.iter().any(|o| o.blocks == next.blocks) {
+        task: &S::Task,
+        history: &[S::Step],
+        state: &S::State,
+        action: &S::Step,
+    ) -> Result<Result<Propagated<S::State>, StageFailure>, PlannerError> {
+        let scn = self.scenario.as_ref();
+        let mut options: Vec<S::State> = Vec::new();
+        for (_, next) in scn.outcomes(state, action) {
+            if !options.iter().any(|o| scn.same_objects(o, &next)) {
                 options.push(next);
             }
         }
         let chosen = match options.as_slice() {
             [] => {
-                let why = explain(state, action)
-                    .map_or_else(|| "no outcome".to_string(), |v| v.to_string());
+                let why = scn
+                    .explain(state, action)
+                    .unwrap_or_else(|| "no outcome".to_string());
                 return Ok(Ok(Propagated {
                     description: format!("rejected by the world rules: {why}"),
-                    state: *state,
+                    state: state.clone(),
                     rejected: true,
                 }));
             }
-            [only] => *only,
+            [only] => only.clone(),
             _ => {
                 let mut ctx = self.propagation_ctx(task, history, state, Some(action));
                 ctx["options"] = json!(
                     options
                         .iter()
                         .map(|o| json!({
-                            "description": describe_change(state, o),
-                            "changed": changed_lines(state, o),
+                            "description": scn.describe_change(state, o),
+                            "changed": scn.changed_lines(state, o),
                         }))
                         .collect::<Vec<_>>()
                 );
@@ -444,13 +454,13 @@ impl Pipeline {
                     })
                     .await;
                 match answer {
-                    Ok(i) => options.get(i).copied().unwrap_or(*state),
+                    Ok(i) => options.get(i).cloned().unwrap_or_else(|| state.clone()),
                     Err(f) => return Ok(Err(f)),
                 }
             }
         };
         Ok(Ok(Propagated {
-            description: describe_change(state, &chosen),
+            description: scn.describe_change(state, &chosen),
             state: chosen,
             rejected: false,
         }))
@@ -459,19 +469,22 @@ impl Pipeline {
     /// Batched propagation: every action of `actions` from `state` in one answer.
     pub(super) async fn propagate_batched(
         &self,
-        task: &Task,
-        history: &[StepAction],
-        state: &State,
-        actions: &[StepAction],
-    ) -> Result<Result<Vec<Propagated>, StageFailure>, PlannerError> {
+        task: &S::Task,
+        history: &[S::Step],
+        state: &S::State,
+        actions: &[S::Step],
+    ) -> Result<Result<Vec<Propagated<S::State>>, StageFailure>, PlannerError> {
         let text = self.config.state_text;
         let mut ctx = self.propagation_ctx(task, history, state, None);
-        ctx["actions"] = json!(texts(actions));
+        ctx["actions"] = json!(self.texts(actions));
         ctx["examples"] = json!(
             self.pool
-                .for_task(&task.name, self.config.propagation_examples)
+                .for_task(
+                    self.scenario.task_name(task),
+                    self.config.propagation_examples
+                )
                 .iter()
-                .filter_map(|e| batch_example(e, text, BATCH_EXAMPLE_STEPS))
+                .filter_map(|e| self.batch_example(e, text, BATCH_EXAMPLE_STEPS))
                 .collect::<Vec<_>>()
         );
         let message = self
@@ -479,7 +492,8 @@ impl Pipeline {
             .render("propagation_batched.j2", &ctx, &BTreeMap::new())?;
         let hist = history.to_vec();
         let acts = actions.to_vec();
-        let parse = move |raw: &str| parse_batched(raw, &hist, &acts, text);
+        let scn = self.scenario.as_ref();
+        let parse = move |raw: &str| parse_batched(scn, raw, &hist, &acts, text);
         let answer = self
             .ask(Ask {
                 stage: stage::PROPAGATION_BATCHED,
@@ -519,7 +533,7 @@ impl Pipeline {
                 req = req.with_temperature(t);
             }
             if q.schema {
-                req = req.with_json_schema("state", schema::state_schema());
+                req = req.with_json_schema("state", self.scenario.state_schema());
             }
             let parse = q.parse;
             let normalise = |t: &str| parse(t).ok().and_then(|v| serde_json::to_string(&v).ok());
@@ -569,57 +583,54 @@ impl Pipeline {
 /// Transitions per batched-propagation example.
 const BATCH_EXAMPLE_STEPS: usize = 3;
 
-fn transition_example(e: &Example, text: StateText) -> Option<serde_json::Value> {
-    let (history, before, action, after) = e.first_transition()?;
-    Some(json!({
-        "history": texts(&history),
-        "state_text": text.render(&before),
-        "action": action.to_string(),
-        "description": describe_change(&before, &after),
-        "next_text": text.render(&after),
-    }))
-}
-
-/// A batched-propagation example: the first `steps` future transitions of `e`.
-fn batch_example(e: &Example, text: StateText, steps: usize) -> Option<serde_json::Value> {
-    let k = e.actions.len();
-    let before = e.states.get(k)?;
-    let mut list = Vec::new();
-    for (i, action) in e.remaining.iter().take(steps).enumerate() {
-        let (Some(from), Some(to)) = (e.states.get(k + i), e.states.get(k + i + 1)) else {
-            break;
-        };
-        list.push(json!({
-            "action": action.to_string(),
-            "description": describe_change(from, to),
-            "next_text": text.render(to),
-        }));
+impl<S: Scenario> Pipeline<S> {
+    fn transition_example(&self, e: &ExampleOf<S>, text: StateText) -> Option<serde_json::Value> {
+        let scn = self.scenario.as_ref();
+        let (history, before, action, after) = e.first_transition()?;
+        Some(json!({
+            "history": self.texts(&history),
+            "state_text": text.render(scn, &before),
+            "action": scn.step_text(&action),
+            "description": scn.describe_change(&before, &after),
+            "next_text": text.render(scn, &after),
+        }))
     }
-    if list.is_empty() {
-        return None;
-    }
-    Some(json!({
-        "history": texts(&e.actions),
-        "state_text": text.render(before),
-        "steps": list,
-    }))
-}
 
-/// The compact lines of the blocks `to` changes from `from`.
-fn changed_lines(from: &State, to: &State) -> String {
-    let all = to.to_compact();
-    let before = from.to_compact();
-    all.lines()
-        .zip(before.lines())
-        .filter(|(a, b)| a != b)
-        .map(|(a, _)| a)
-        .collect::<Vec<_>>()
-        .join("; ")
+    /// A batched-propagation example: the first `steps` future transitions of `e`.
+    fn batch_example(
+        &self,
+        e: &ExampleOf<S>,
+        text: StateText,
+        steps: usize,
+    ) -> Option<serde_json::Value> {
+        let scn = self.scenario.as_ref();
+        let k = e.actions.len();
+        let before = e.states.get(k)?;
+        let mut list = Vec::new();
+        for (i, action) in e.remaining.iter().take(steps).enumerate() {
+            let (Some(from), Some(to)) = (e.states.get(k + i), e.states.get(k + i + 1)) else {
+                break;
+            };
+            list.push(json!({
+                "action": scn.step_text(action),
+                "description": scn.describe_change(from, to),
+                "next_text": text.render(scn, to),
+            }));
+        }
+        if list.is_empty() {
+            return None;
+        }
+        Some(json!({
+            "history": self.texts(&e.actions),
+            "state_text": text.render(scn, before),
+            "steps": list,
+        }))
+    }
 }
 
 /// A predicted plan: at least one step (an empty list is not an answer).
-fn parse_plan(raw: &str) -> Result<Vec<StepAction>, ParseError> {
-    let steps = parse_actions(raw)?;
+fn parse_plan<S: Scenario>(scn: &S, raw: &str) -> Result<Vec<S::Step>, ParseError> {
+    let steps = parse_actions(scn, raw)?;
     if steps.is_empty() {
         return Err(ParseError::Empty {
             raw: raw.to_string(),

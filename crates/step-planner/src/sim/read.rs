@@ -15,6 +15,7 @@ use step_world::{BlockId, State, StepAction};
 
 use crate::config::{StateText, stage};
 use crate::parse::parse_state_as;
+use step_scenario::Blocks;
 
 /// What a prompt asks, with what it shows.
 #[derive(Debug, Clone, PartialEq)]
@@ -343,7 +344,12 @@ fn read_propagation(now: &str, kind: PropagationAsk, text: StateText) -> Asked<'
         Err(why) => return fail(why),
     };
     let state_lines = lines_after(now, "Current state:", &["Next action"]);
-    let state = match parse_state_as(&state_lines.join("\n"), &history, text) {
+    let state = match parse_state_as(
+        &Blocks::without_tasks(),
+        &state_lines.join("\n"),
+        &history,
+        text,
+    ) {
         Ok(s) => s,
         Err(e) => return fail(format!("the current state: {e}")),
     };
@@ -389,7 +395,12 @@ fn read_correction(now: &str, text: StateText) -> Asked<'static> {
         Err(why) => return fail(why),
     };
     let state_lines = lines_after(now, "Current state:", &["Rejected step:"]);
-    let state = match parse_state_as(&state_lines.join("\n"), &history, text) {
+    let state = match parse_state_as(
+        &Blocks::without_tasks(),
+        &state_lines.join("\n"),
+        &history,
+        text,
+    ) {
         Ok(s) => s,
         Err(e) => return fail(format!("the current state: {e}")),
     };
