@@ -10,8 +10,15 @@
 //! the symmetry-invariant `d_T` through that view, and plans optimally over steps
 //! ([`search`]: A* with `h_max`).
 //!
-//! Pure: no IO but reading the files it is given, no async; depends on `serde`,
-//! `serde_json` (the view file is JSON) and `thiserror`.
+//! **Scenario directories** ([`scenario`]): a folder with a manifest (`scenario.json`),
+//! the domain, the problem (objects, static atoms, the default start), the state view,
+//! the task file ([`tasks`]: named goals, validated, with `d_T` and `Tp`), prompts and a
+//! renderer choice; found by name (every directory under `scenarios/` is embedded at
+//! build time) or by path. [`schema`] gives a view's strict JSON Schema.
+//!
+//! Pure but for reading the files it is given (through `step-io`) and listing a prompts
+//! folder; no async; depends on `serde`, `serde_json` (the view, task and manifest files
+//! are JSON), `thiserror` and `step-io`.
 //!
 //! ## What is generic now, and what the scenario work still needs
 //!
@@ -20,33 +27,42 @@
 //! parameters, i.e. all bindings of the free parameters), `explain` (the arm and the
 //! failing literals, or the interfering pair and the atom); the state's per-object
 //! attributes and their reading back (with derived atoms); step texts and their parsing;
-//! the values each attribute can take ([`StateView::attribute_values`], the ingredient of
-//! a JSON Schema `enum`); `d`, `d_T` over declared interchangeable objects; an optimal
-//! planner for the oracle. The block world's own export (`step domain pddl`) with
-//! `scenarios/blocks/state_view.json` agrees with the native rules on every step of the
-//! default dataset (`tests/blocks_crosscheck.rs`).
+//! the values each attribute can take ([`StateView::attribute_values`]) and the strict
+//! JSON Schema built from them ([`schema::state_schema`]); `d`, `d_T` over declared
+//! interchangeable objects; an optimal planner for the oracle; a scenario folder and its
+//! manifest ([`ScenarioDir`], [`PddlScenario`]); task files with their checks (legal,
+//! reachable, distinct under the permutations, far enough from the start) and `Tp` from
+//! declared neutral values ([`tasks`]). The block world's own export (`step domain pddl`)
+//! with `scenarios/blocks/state_view.json` agrees with the native rules on every step of
+//! the default dataset (`tests/blocks_crosscheck.rs`); `scenarios/blocksworld/` is the
+//! second scenario, written only as data.
 //!
 //! Not yet (the scenario boundary's work, issue #15 items 1 and 4–6):
-//! * a `Scenario` trait over both implementations, and a scenario directory loader (task
-//!   file, prompts, renderer choice); the problem file here supplies the objects and the
-//!   static atoms, its `:init` is only a default start;
-//! * the JSON Schema itself (strict form) from [`StateView::attribute_values`] and the keys;
+//! * a `Scenario` trait over both implementations (the planner, `sim` and evaluation
+//!   still use the block types);
 //! * hidden attributes recovered from the action history (the block world's
-//!   `Arms::after`): here a state's hidden slots (the arms' modes) must be given;
-//! * `Tp` (possible tasks) needs a scenario notion of "neutral" objects;
+//!   `Arms::after`): here a state's hidden slots (the arms' modes) must be given, or are
+//!   taken from the default start ([`PddlScenario::state_from_json`]);
+//! * renderers other than the block world's, and prompt templates for a PDDL scenario
+//!   (the manifest names them; their consumers come with the scenario boundary);
 //! * error texts in the scenario's words ([`StateView::describe`] names atoms and ground
 //!   actions, not `docs/RULES.md`'s preconditions).
 
 pub mod domain;
 mod error;
 mod pattern;
+pub mod scenario;
+pub mod schema;
 pub mod search;
 pub mod sexpr;
+pub mod tasks;
 pub mod view;
 pub mod world;
 
 pub use domain::{Domain, Problem};
 pub use error::PddlError;
 pub use pattern::tokens;
+pub use scenario::{Engine, Manifest, PddlScenario, Renderer, ScenarioDir, ScenarioError, Source};
+pub use tasks::{PddlTask, PddlTaskSet};
 pub use view::{ArmStep, Outcome, StateView, Step, StepRefusal, ViewGoal, ViewState};
 pub use world::{ActionId, AtomId, Fact, ObjectId, Refusal, State, World};
