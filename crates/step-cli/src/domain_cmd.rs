@@ -9,6 +9,7 @@ use step_world::solver::{ArmUse, SolveOptions, solve};
 use step_world::{State, StepAction, TaskSet};
 
 use crate::output;
+use crate::scenario_arg::{Loaded, ScenarioArg};
 
 /// `step domain` subcommands.
 #[derive(Subcommand)]
@@ -18,42 +19,57 @@ pub enum DomainCmd {
         /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        scenario: ScenarioArg,
     },
     /// Print the JSON Schema of the state (OpenAI strict structured-output form).
-    Schema,
+    Schema {
+        #[command(flatten)]
+        scenario: ScenarioArg,
+    },
     /// Apply steps to a state and print each resulting state's d_T per task.
     Check(CheckArgs),
     /// An optimal plan from a state to a task's goal.
     Solve(SolveArgs),
-    /// Write a STRIPS domain and one problem per task, for classical planners. A problem's
-    /// goal is any relabeling of the task's goal; plans end with one `finish` action.
+    /// Write a STRIPS domain and one problem per task, for classical planners. For the
+    /// block world a problem's goal is any relabeling of the task's goal, and plans end
+    /// with one `finish` action; a PDDL scenario's own domain is written as it is, with
+    /// each task's goal as its task file writes it.
     Pddl {
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
-        /// Start state (default: every block lying on its face on the table).
+        /// Start state (default: every block lying on its face on the table; a PDDL
+        /// scenario's problem :init).
         #[arg(long)]
         state: Option<PathBuf>,
-        /// Both arms (one acting at a time) or the left arm only, as `solve --arms one`.
-        #[arg(long, value_enum, default_value = "two")]
-        arms: ArmsFlag,
+        /// Both arms (one acting at a time) or the left arm only, as `solve --arms one`
+        /// (default: two; the block world only).
+        #[arg(long, value_enum)]
+        arms: Option<ArmsFlag>,
+        #[command(flatten)]
+        scenario: ScenarioArg,
     },
 }
 
 /// `step domain check`.
 #[derive(Args)]
 pub struct CheckArgs {
-    /// The state, as SPEC JSON (`"block 1"` … `"block 5"`); arms are free unless a block is
-    /// in a gripper.
+    /// The state, as SPEC JSON (`"block 1"` … `"block 5"`; arms are free unless a block is
+    /// in a gripper), or in a PDDL scenario's view form (default: the scenario's start:
+    /// every block lying on its face on the table, or the problem's :init).
     #[arg(long)]
-    state: PathBuf,
-    /// Steps, one per line: `Left: <action> | Right: <action>`.
+    pub(crate) state: Option<PathBuf>,
+    /// Steps, one per line: `Left: <action> | Right: <action>` (a PDDL scenario: its
+    /// view's step texts).
     #[arg(long)]
-    actions: PathBuf,
+    pub(crate) actions: PathBuf,
     /// Choose each step's assistance parameters to get closest to this task's goal
     /// (default: the first valid parameters in the rules' fixed order).
     #[arg(long)]
-    task: Option<String>,
+    pub(crate) task: Option<String>,
+    #[command(flatten)]
+    pub(crate) scenario: ScenarioArg,
 }
 
 /// Which arms the planner uses.
@@ -77,18 +93,22 @@ impl From<ArmsFlag> for ArmUse {
 /// `step domain solve`.
 #[derive(Args)]
 pub struct SolveArgs {
-    /// The start state, as SPEC JSON.
+    /// The start state, as SPEC JSON or in a PDDL scenario's view form (default: the
+    /// scenario's start).
     #[arg(long)]
-    state: PathBuf,
+    pub(crate) state: Option<PathBuf>,
     /// The task whose goal to reach (any relabeling).
     #[arg(long)]
-    task: String,
-    /// Two arms or one.
-    #[arg(long, value_enum, default_value = "two")]
-    arms: ArmsFlag,
+    pub(crate) task: String,
+    /// Two arms or one (default: two; the block world only: a PDDL scenario plans with
+    /// its view's arms).
+    #[arg(long, value_enum)]
+    pub(crate) arms: Option<ArmsFlag>,
     /// Print JSON instead of text.
     #[arg(long)]
-    json: bool,
+    pub(crate) json: bool,
+    #[command(flatten)]
+    pub(crate) scenario: ScenarioArg,
 }
 
 fn read_state(path: &Path) -> Result<State> {
@@ -99,11 +119,28 @@ fn read_state(path: &Path) -> Result<State> {
     Ok(s)
 }
 
+/// The scenario flag of a subcommand.
+fn scenario_of(cmd: &DomainCmd) -> &ScenarioArg {
+    match cmd {
+        DomainCmd::Tasks { scenario, .. }
+        | DomainCmd::Schema { scenario }
+        | DomainCmd::Pddl { scenario, .. } => scenario,
+        DomainCmd::Check(a) => &a.scenario,
+        DomainCmd::Solve(a) => &a.scenario,
+    }
+}
+
 /// Run a `step domain` subcommand; returns the exit code.
 pub fn run(cmd: &DomainCmd) -> Result<i32> {
-    let tasks = TaskSet::builtin()?;
+    match scenario_of(cmd).load()? {
+        Loaded::Blocks { tasks, .. } => run_blocks(cmd, &tasks),
+        Loaded::Pddl(scenario) => crate::domain_pddl::run(cmd, &scenario),
+    }
+}
+
+fn run_blocks(cmd: &DomainCmd, tasks: &TaskSet) -> Result<i32> {
     match cmd {
-        DomainCmd::Tasks { json } => {
+        DomainCmd::Tasks { json, .. } => {
             if *json {
                 let v: Vec<_> = tasks
                     .tasks
@@ -130,31 +167,42 @@ pub fn run(cmd: &DomainCmd) -> Result<i32> {
             }
             Ok(0)
         }
-        DomainCmd::Schema => {
+        DomainCmd::Schema { .. } => {
             let schema = serde_json::to_string_pretty(&step_world::schema::state_schema())?;
             output::print(&(schema + "\n"))?;
             Ok(0)
         }
-        DomainCmd::Check(args) => check(&tasks, args),
-        DomainCmd::Solve(args) => solve_cmd(&tasks, args),
-        DomainCmd::Pddl { out, state, arms } => {
-            let start = match state {
-                Some(p) => read_state(p)?,
-                None => step_world::task::flat_start(),
-            };
-            let files = step_world::pddl::files(&start, &tasks, (*arms).into())?;
-            std::fs::create_dir_all(out)
-                .with_context(|| format!("cannot create {}", out.display()))?;
-            let mut listing = String::new();
-            for (name, text) in &files {
-                let p = out.join(name);
-                std::fs::write(&p, text)
-                    .with_context(|| format!("cannot write {}", p.display()))?;
-                writeln!(listing, "{}", p.display())?;
-            }
-            output::print(&listing)?;
-            Ok(0)
+        DomainCmd::Check(args) => check(tasks, args),
+        DomainCmd::Solve(args) => solve_cmd(tasks, args),
+        DomainCmd::Pddl {
+            out, state, arms, ..
+        } => {
+            let start = read_start(state.as_deref())?;
+            let arms = arms.unwrap_or(ArmsFlag::Two);
+            let files = step_world::pddl::files(&start, tasks, arms.into())?;
+            write_files(out, &files)
         }
+    }
+}
+
+/// Write `(name, text)` files into `out` and list them.
+pub(crate) fn write_files(out: &Path, files: &[(String, String)]) -> Result<i32> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut listing = String::new();
+    for (name, text) in files {
+        let p = out.join(name);
+        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
+        writeln!(listing, "{}", p.display())?;
+    }
+    output::print(&listing)?;
+    Ok(0)
+}
+
+/// The block world's start: the given state, or every block lying on its face.
+fn read_start(state: Option<&Path>) -> Result<State> {
+    match state {
+        Some(p) => read_state(p),
+        None => Ok(step_world::task::flat_start()),
     }
 }
 
@@ -168,7 +216,7 @@ fn distances(tasks: &TaskSet, s: &State) -> String {
 }
 
 fn check(tasks: &TaskSet, args: &CheckArgs) -> Result<i32> {
-    let mut state = read_state(&args.state)?;
+    let mut state = read_start(args.state.as_deref())?;
     let text = step_io::read_text(&args.actions, step_io::Kind::Actions)?;
     let steps =
         StepAction::parse_lines(&text).with_context(|| format!("{}", args.actions.display()))?;
@@ -200,9 +248,9 @@ fn check(tasks: &TaskSet, args: &CheckArgs) -> Result<i32> {
 }
 
 fn solve_cmd(tasks: &TaskSet, args: &SolveArgs) -> Result<i32> {
-    let start = read_state(&args.state)?;
+    let start = read_start(args.state.as_deref())?;
     let task = tasks.get(&args.task)?;
-    let arms = args.arms.into();
+    let arms = args.arms.unwrap_or(ArmsFlag::Two).into();
     let plan = match solve(
         &start,
         &task.relabeled,

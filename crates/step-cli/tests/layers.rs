@@ -46,6 +46,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
         &[
             "step-io",
             "step-world",
+            "step-pddl",
             "step-sim",
             "step-llm",
             "step-planner",

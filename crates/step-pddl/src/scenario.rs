@@ -719,6 +719,101 @@ impl PddlScenario {
     }
 }
 
+impl PddlScenario {
+    /// The scenario's own domain file, as written.
+    pub fn domain_text(&self) -> Result<String, ScenarioError> {
+        let rel = self.dir.manifest.domain.as_deref().unwrap_or("domain.pddl");
+        self.dir.source.read_text(rel, step_io::Kind::Pddl)
+    }
+
+    /// A PDDL problem for `task` from `start`: the scenario's objects, its static atoms
+    /// and `start`'s atoms as `:init`, and the task's goal as the task file writes it (the
+    /// atoms its values assert). With interchangeable objects, any relabeling of that goal
+    /// also completes the task; a classical planner given this file plans to this one.
+    pub fn problem_text(&self, start: &State, task: &crate::tasks::PddlTask) -> String {
+        let world = &self.world;
+        let domain = world.domain();
+        let problem = world.problem();
+        let mut out = String::new();
+        out.push_str(&format!(
+            ";; Task `{}`: {}\n;; The goal as the task file writes it; any relabeling of the interchangeable\n;; objects completes the task too.\n",
+            task.name, task.description
+        ));
+        out.push_str(&format!(
+            "(define (problem {})\n  (:domain {})\n",
+            slug(&task.name),
+            domain.name
+        ));
+        let objects: Vec<&crate::domain::ObjectDef> = problem
+            .objects
+            .iter()
+            .skip(domain.constants.len())
+            .collect();
+        if !objects.is_empty() {
+            out.push_str("  (:objects");
+            let typed = domain.has(":typing");
+            let mut i = 0;
+            while let Some(first) = objects.get(i) {
+                let mut j = i;
+                while objects.get(j).is_some_and(|o| o.ty == first.ty) {
+                    out.push(' ');
+                    out.push_str(&objects.get(j).map(|o| o.name.as_str()).unwrap_or(""));
+                    j += 1;
+                }
+                if typed {
+                    out.push_str(" - ");
+                    out.push_str(domain.type_name(first.ty));
+                }
+                i = j;
+            }
+            out.push_str(")\n");
+        }
+        out.push_str("  (:init");
+        for (pred, args) in &problem.init {
+            if world.is_fluent(*pred) {
+                continue;
+            }
+            let f = crate::world::Fact {
+                pred: *pred,
+                args: args
+                    .iter()
+                    .map(|a| crate::world::ObjectId(*a as u32))
+                    .collect(),
+            };
+            out.push_str("\n    ");
+            out.push_str(&world.fact_text(&f));
+        }
+        for a in start.atoms() {
+            out.push_str("\n    ");
+            out.push_str(&world.atom_text(a));
+        }
+        out.push_str(")\n  (:goal (and");
+        if let Some(goal) = task.view_goal.core_states().first() {
+            for a in goal.atoms() {
+                out.push(' ');
+                out.push_str(&world.atom_text(a));
+            }
+        }
+        out.push_str(")))\n");
+        out
+    }
+}
+
+/// A name as a PDDL name: lower case, words joined by `-`.
+pub fn slug(name: &str) -> String {
+    let words: Vec<String> = crate::pattern::tokens(name)
+        .into_iter()
+        .filter(|w| w.chars().all(char::is_alphanumeric))
+        .collect();
+    match words.first() {
+        None => "task".into(),
+        Some(w) if w.starts_with(|c: char| c.is_ascii_digit()) => {
+            format!("task-{}", words.join("-"))
+        }
+        Some(_) => words.join("-"),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
