@@ -100,6 +100,46 @@ fn the_default_scenario_is_the_block_world_unchanged() {
     assert_eq!(out.stdout, plain_tasks());
 }
 
+#[test]
+fn a_block_world_folder_of_ones_own_and_the_default_start() {
+    // The block world's folder copied: engine `blocks`, its tasks read from the copy.
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/blocks");
+    let tmp = tempfile::tempdir().unwrap();
+    let own = tmp.path().join("cell");
+    std::fs::create_dir_all(own.join("prompts")).unwrap();
+    for rel in ["scenario.json", "tasks.json", "state_view.json"] {
+        std::fs::copy(src.join(rel), own.join(rel)).unwrap();
+    }
+    for e in std::fs::read_dir(src.join("prompts")).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, own.join("prompts").join(p.file_name().unwrap())).unwrap();
+    }
+    let out = step(&[
+        "domain",
+        "tasks",
+        "--json",
+        "--scenario",
+        own.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert_eq!(out.stdout, plain_tasks());
+    // Its task file is the one read: a broken copy is an error naming the copy.
+    let t = std::fs::read_to_string(own.join("tasks.json"))
+        .unwrap()
+        .replace("\"Stacking\"", "\"Arch\"");
+    std::fs::write(own.join("tasks.json"), t).unwrap();
+    let out = step(&["domain", "tasks", "--scenario", own.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let e = text(&out.stderr);
+    assert!(e.contains("cell/tasks.json") && e.contains("twice"), "{e}");
+    // Without --state, check starts from the flat start.
+    let a = tmp.path().join("a.txt");
+    std::fs::write(&a, "Left: Pick block 1 | Right: Idle\n").unwrap();
+    let out = step(&["domain", "check", "--actions", a.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(text(&out.stdout).starts_with("S_0: d_T: Tuning fork "));
+}
+
 fn plain_tasks() -> Vec<u8> {
     step(&["domain", "tasks", "--json"]).stdout
 }

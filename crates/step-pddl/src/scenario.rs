@@ -757,7 +757,7 @@ impl PddlScenario {
                 let mut j = i;
                 while objects.get(j).is_some_and(|o| o.ty == first.ty) {
                     out.push(' ');
-                    out.push_str(&objects.get(j).map(|o| o.name.as_str()).unwrap_or(""));
+                    out.push_str(objects.get(j).map(|o| o.name.as_str()).unwrap_or(""));
                     j += 1;
                 }
                 if typed {
