@@ -16,7 +16,10 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("step-world", &["step-io"]),
     ("step-pddl", &["step-io"]),
     ("step-scenario", &["step-io", "step-world", "step-pddl"]),
-    ("step-sim", &["step-io", "step-world", "step-pddl", "step-scenario"]),
+    (
+        "step-sim",
+        &["step-io", "step-world", "step-pddl", "step-scenario"],
+    ),
     ("step-llm", &["step-io"]),
     (
         "step-planner",

@@ -196,7 +196,9 @@ pub struct ActionText {
 }
 
 /// What one arm does in a step: an action text of the view and its objects.
-#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[derive(
+    Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize,
+)]
 pub struct ArmStep {
     /// Index into [`StateView::actions`].
     pub action: usize,
@@ -205,7 +207,9 @@ pub struct ArmStep {
 }
 
 /// One arm action per arm, in the view's arm order.
-#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[derive(
+    Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize,
+)]
 pub struct Step {
     /// Per arm.
     pub arms: Vec<ArmStep>,
@@ -251,7 +255,9 @@ pub enum StepRefusal {
 }
 
 /// The attribute values of each slot (`None`: not given, for a goal of visible slots).
-#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[derive(
+    Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize,
+)]
 pub struct ViewState {
     /// Per slot of [`StateView::slots`], the values in its class's attribute order.
     pub values: Vec<Option<Vec<String>>>,

@@ -25,6 +25,7 @@
 pub mod blocks;
 pub mod conformance;
 pub mod describe;
+pub mod pddl;
 
 use std::fmt::Debug;
 use std::hash::Hash;
@@ -33,6 +34,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 pub use blocks::Blocks;
+pub use pddl::PddlWorld;
 
 /// Why a scenario refused a text, a state or a plan. The message is written for the
 /// model (it is shown in a re-ask) and for people; the caller keeps the raw answer.
