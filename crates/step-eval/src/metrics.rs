@@ -33,17 +33,17 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use step_world::{AssistanceParams, Goal, State, StepAction, distance, outcomes};
+use step_scenario::{Blocks, Scenario};
 
 /// One execution of a plan from the true current state.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Execution {
+pub struct Execution<St> {
     /// Steps executed before the first failure (or all of them).
     pub executed: usize,
     /// Of those, steps whose parameters came from the plan (the rest were drawn).
     pub params_from_plan: usize,
     /// The final achievable state.
-    pub final_state: State,
+    pub final_state: St,
 }
 
 /// The seeded generator of draw `draw` of unit `unit_id`.
@@ -60,31 +60,32 @@ pub fn draw_rng(seed: u64, unit_id: &str, draw: u32) -> ChaCha8Rng {
 
 /// Runs `steps` from `start`. `params[i]` (if present and `Some`) is the plan's choice for
 /// step `i`; it is used only when it is one of the step's outcomes from the true state.
-pub fn execute(
-    start: &State,
-    steps: &[StepAction],
-    params: &[Option<AssistanceParams>],
+pub fn execute<S: Scenario>(
+    scn: &S,
+    start: &S::State,
+    steps: &[S::Step],
+    params: &[Option<S::Params>],
     rng: &mut impl Rng,
-) -> Execution {
-    let mut state = *start;
+) -> Execution<S::State> {
+    let mut state = start.clone();
     let mut executed = 0;
     let mut params_from_plan = 0;
     for (i, step) in steps.iter().enumerate() {
-        let options = outcomes(&state, step);
+        let options = scn.outcomes(&state, step);
         if options.is_empty() {
             break;
         }
-        let planned = params.get(i).copied().flatten();
-        let chosen = planned.and_then(|p| options.iter().find(|(q, _)| *q == p));
+        let planned = params.get(i).and_then(Option::as_ref);
+        let chosen = planned.and_then(|p| options.iter().find(|(q, _)| q == p));
         let next = match chosen {
             Some((_, s)) => {
                 params_from_plan += 1;
-                *s
+                s.clone()
             }
             None => {
                 let j = rng.random_range(0..options.len());
                 match options.get(j) {
-                    Some((_, s)) => *s,
+                    Some((_, s)) => s.clone(),
                     None => break,
                 }
             }
@@ -107,47 +108,48 @@ pub const MAX_ENUMERATED_STATES: usize = 20_000;
 /// The exact distribution of an execution: expected steps executed and taken with the
 /// plan's parameters, and the probability of every state execution ends in.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Expected {
+pub struct Expected<St> {
     /// Expected steps executed before the first failure.
     pub executed: f64,
     /// Expected steps executed with the plan's own parameters.
     pub params_from_plan: f64,
     /// Each final achievable state with its probability (the probabilities sum to 1).
-    pub finals: Vec<(State, f64)>,
+    pub finals: Vec<(St, f64)>,
 }
 
 /// Runs `steps` from `start` over every outcome at once: a step with valid planned
 /// parameters (see [`execute`]) goes one way, any other step splits its probability
 /// evenly over its outcomes. None when more than `cap` states are possible after a step.
-pub fn expected_execution(
-    start: &State,
-    steps: &[StepAction],
-    params: &[Option<AssistanceParams>],
+pub fn expected_execution<S: Scenario>(
+    scn: &S,
+    start: &S::State,
+    steps: &[S::Step],
+    params: &[Option<S::Params>],
     cap: usize,
-) -> Option<Expected> {
+) -> Option<Expected<S::State>> {
     use std::collections::BTreeMap;
-    let mut layer: BTreeMap<State, f64> = BTreeMap::from([(*start, 1.0)]);
-    let mut finals: BTreeMap<State, f64> = BTreeMap::new();
+    let mut layer: BTreeMap<S::State, f64> = BTreeMap::from([(start.clone(), 1.0)]);
+    let mut finals: BTreeMap<S::State, f64> = BTreeMap::new();
     let (mut executed, mut params_from_plan) = (0.0, 0.0);
     for (i, step) in steps.iter().enumerate() {
-        let mut next: BTreeMap<State, f64> = BTreeMap::new();
-        let planned = params.get(i).copied().flatten();
+        let mut next: BTreeMap<S::State, f64> = BTreeMap::new();
+        let planned = params.get(i).and_then(Option::as_ref);
         for (state, p) in layer {
-            let options = outcomes(&state, step);
+            let options = scn.outcomes(&state, step);
             if options.is_empty() {
                 *finals.entry(state).or_insert(0.0) += p;
                 continue;
             }
             executed += p;
-            match planned.and_then(|q| options.iter().find(|(o, _)| *o == q)) {
+            match planned.and_then(|q| options.iter().find(|(o, _)| o == q)) {
                 Some((_, s)) => {
                     params_from_plan += p;
-                    *next.entry(*s).or_insert(0.0) += p;
+                    *next.entry(s.clone()).or_insert(0.0) += p;
                 }
                 None => {
                     let share = p / options.len() as f64;
-                    for (_, s) in &options {
-                        *next.entry(*s).or_insert(0.0) += share;
+                    for (_, s) in options {
+                        *next.entry(s).or_insert(0.0) += share;
                     }
                 }
             }
@@ -207,28 +209,28 @@ pub fn lcs_pct<T: PartialEq>(predicted: &[T], truth: &[T]) -> f64 {
 
 /// What the evaluation knows of one hand-over.
 #[derive(Debug, Clone, Copy)]
-pub struct Truth<'a> {
+pub struct Truth<'a, S: Scenario> {
     /// `S_k`.
-    pub current: &'a State,
+    pub current: &'a S::State,
     /// `S_n`.
-    pub final_state: &'a State,
+    pub final_state: &'a S::State,
     /// `A_{k+1}..A_n`.
-    pub remaining: &'a [StepAction],
+    pub remaining: &'a [S::Step],
     /// `Tp_k`.
     pub possible_tasks: &'a [String],
 }
 
 /// What a method predicted.
 #[derive(Debug, Clone, Copy)]
-pub struct Prediction<'a> {
+pub struct Prediction<'a, S: Scenario> {
     /// The estimated task, if task estimation succeeded.
     pub task: Option<&'a str>,
     /// The estimated `S_k`, if the method estimates one and it succeeded.
-    pub state: Option<&'a State>,
+    pub state: Option<&'a S::State>,
     /// The predicted steps.
-    pub steps: &'a [StepAction],
+    pub steps: &'a [S::Step],
     /// Their parameters from the plan (empty or all `None` for the baseline).
-    pub params: &'a [Option<AssistanceParams>],
+    pub params: &'a [Option<S::Params>],
 }
 
 /// The metrics of one unit; where they depend on the executor's choice of parameters,
@@ -268,32 +270,49 @@ pub struct UnitMetrics {
 /// Scores one prediction against the truth: the exact expectation over the executor's
 /// choices, or, past [`MAX_ENUMERATED_STATES`], the mean over `draws` seeded draws (at
 /// least one).
-pub fn score(
-    truth: &Truth<'_>,
-    pred: &Prediction<'_>,
+pub fn score<S: Scenario>(
+    scn: &S,
+    truth: &Truth<'_, S>,
+    pred: &Prediction<'_, S>,
     seed: u64,
     unit_id: &str,
     draws: u32,
 ) -> UnitMetrics {
-    score_with_cap(truth, pred, seed, unit_id, draws, MAX_ENUMERATED_STATES)
+    score_with_cap(
+        scn,
+        truth,
+        pred,
+        seed,
+        unit_id,
+        draws,
+        MAX_ENUMERATED_STATES,
+    )
 }
 
 /// [`score`] with the enumeration bound `cap` (a test hook for the fallback).
-pub fn score_with_cap(
-    truth: &Truth<'_>,
-    pred: &Prediction<'_>,
+#[allow(clippy::too_many_arguments)]
+pub fn score_with_cap<S: Scenario>(
+    scn: &S,
+    truth: &Truth<'_, S>,
+    pred: &Prediction<'_, S>,
     seed: u64,
     unit_id: &str,
     draws: u32,
     cap: usize,
 ) -> UnitMetrics {
-    let goal = Goal::new(truth.final_state);
-    let nothing_to_achieve = goal.distance(truth.current) == 0;
+    let target = scn.target(truth.final_state).ok();
+    // A recorded `S_n` the scenario cannot take as a target (it cannot happen for a
+    // checked dataset) scores by exact labels.
+    let relabeled = |s: &S::State| match &target {
+        Some(t) => scn.target_distance(t, s),
+        None => scn.distance(s, truth.final_state),
+    };
+    let nothing_to_achieve = relabeled(truth.current) == 0;
     let predicted = pred.steps.len();
     let (executed, from_plan, exec_pct, fe, fe_exact, used_draws) =
-        match expected_execution(truth.current, pred.steps, pred.params, cap) {
+        match expected_execution(scn, truth.current, pred.steps, pred.params, cap) {
             Some(ex) => {
-                let mean = |f: &dyn Fn(&State) -> u32| -> f64 {
+                let mean = |f: &dyn Fn(&S::State) -> u32| -> f64 {
                     ex.finals.iter().map(|(s, p)| p * f64::from(f(s))).sum()
                 };
                 let exec_pct = if predicted == 0 {
@@ -305,8 +324,8 @@ pub fn score_with_cap(
                     ex.executed,
                     ex.params_from_plan,
                     exec_pct,
-                    mean(&|s| goal.distance(s)),
-                    mean(&|s| distance(s, truth.final_state)),
+                    mean(&|s| relabeled(s)),
+                    mean(&|s| scn.distance(s, truth.final_state)),
                     0,
                 )
             }
@@ -316,12 +335,12 @@ pub fn score_with_cap(
                     (0.0, 0.0, 0.0, 0.0, 0.0);
                 for d in 0..draws {
                     let mut rng = draw_rng(seed, unit_id, d);
-                    let ex = execute(truth.current, pred.steps, pred.params, &mut rng);
+                    let ex = execute(scn, truth.current, pred.steps, pred.params, &mut rng);
                     executed += ex.executed as f64;
                     from_plan += ex.params_from_plan as f64;
                     exec_pct += executability(ex.executed, predicted, nothing_to_achieve);
-                    fe += f64::from(goal.distance(&ex.final_state));
-                    fe_exact += f64::from(distance(&ex.final_state, truth.final_state));
+                    fe += f64::from(relabeled(&ex.final_state));
+                    fe_exact += f64::from(scn.distance(&ex.final_state, truth.final_state));
                 }
                 let r = f64::from(draws);
                 (
@@ -347,7 +366,7 @@ pub fn score_with_cap(
         task_correct: pred
             .task
             .map(|t| truth.possible_tasks.iter().any(|p| p == t)),
-        current_state_error: pred.state.map(|s| distance(s, truth.current)),
+        current_state_error: pred.state.map(|s| scn.distance(s, truth.current)),
         exact: used_draws == 0,
         draws: used_draws,
     }
@@ -376,13 +395,25 @@ pub fn score_plan(
         steps: &plan.steps,
         params: &plan.params,
     };
-    Some(score(&truth, &pred, seed, unit_id, draws))
+    // The block world's rules do not depend on its tasks.
+    Some(score(
+        &Blocks::without_tasks(),
+        &truth,
+        &pred,
+        seed,
+        unit_id,
+        draws,
+    ))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use step_world::{ArmAction, TaskSet};
+    use step_world::{ArmAction, AssistanceParams, Goal, State, StepAction, TaskSet};
+
+    fn b() -> Blocks {
+        Blocks::without_tasks()
+    }
 
     /// A recorded build of the Arch: states and steps from the task's own build order.
     fn recording() -> (Vec<State>, Vec<StepAction>, Vec<AssistanceParams>) {
@@ -401,7 +432,11 @@ mod tests {
         (states, steps, params)
     }
 
-    fn truth<'a>(states: &'a [State], steps: &'a [StepAction], tp: &'a [String]) -> Truth<'a> {
+    fn truth<'a>(
+        states: &'a [State],
+        steps: &'a [StepAction],
+        tp: &'a [String],
+    ) -> Truth<'a, Blocks> {
         Truth {
             current: &states[0],
             final_state: states.last().unwrap(),
@@ -433,7 +468,7 @@ mod tests {
             steps: &[],
             params: &[],
         };
-        let m = score(&t, &p, 0, "u", 3);
+        let m = score(&b(), &t, &p, 0, "u", 3);
         assert!(m.empty_plan);
         assert!(m.executability.abs() < 1e-9);
         assert!(m.lcs.abs() < 1e-9);
@@ -448,7 +483,7 @@ mod tests {
             remaining: &[StepAction::IDLE],
             possible_tasks: &tp,
         };
-        let m = score(&at_goal, &p, 0, "u", 1);
+        let m = score(&b(), &at_goal, &p, 0, "u", 1);
         assert!(m.empty_plan);
         assert!((m.executability - 100.0).abs() < 1e-9);
         assert!(m.final_error.abs() < 1e-9);
@@ -467,7 +502,7 @@ mod tests {
             steps: &steps,
             params: &planned,
         };
-        let m = score(&t, &p, 7, "u", 5);
+        let m = score(&b(), &t, &p, 7, "u", 5);
         assert!((m.executability - 100.0).abs() < 1e-9);
         assert!((m.lcs - 100.0).abs() < 1e-9);
         assert!(m.final_error.abs() < 1e-9);
@@ -494,7 +529,7 @@ mod tests {
             steps: &plan,
             params: &[],
         };
-        let m = score(&t, &p, 0, "u", 2);
+        let m = score(&b(), &t, &p, 0, "u", 2);
         assert!(m.executed.abs() < 1e-9);
         assert!(m.executability.abs() < 1e-9);
         assert_eq!(m.task_correct, None);
@@ -515,7 +550,7 @@ mod tests {
             steps: &plan,
             params: &planned,
         };
-        let m = score(&t, &p, 0, "u", 1);
+        let m = score(&b(), &t, &p, 0, "u", 1);
         let n = steps.len() as f64;
         // An idle step executes anywhere: everything runs, LCS is n / (n + 1).
         assert!((m.executability - 100.0).abs() < 1e-9);
@@ -535,10 +570,10 @@ mod tests {
             steps: &steps,
             params: &[],
         };
-        let exact = score(&t, &p, 0, "u", 1);
+        let exact = score(&b(), &t, &p, 0, "u", 1);
         assert!(exact.exact);
         assert_eq!(exact.draws, 0);
-        let ex = expected_execution(&states[0], &steps, &[], MAX_ENUMERATED_STATES).unwrap();
+        let ex = expected_execution(&b(), &states[0], &steps, &[], MAX_ENUMERATED_STATES).unwrap();
         let total: f64 = ex.finals.iter().map(|(_, p)| p).sum();
         assert!((total - 1.0).abs() < 1e-9, "probabilities sum to {total}");
         // Some placement of the recording is ambiguous, so uniform parameters lose
@@ -546,7 +581,7 @@ mod tests {
         assert!(exact.final_error > 0.0, "{exact:?}");
         assert!(exact.executability > 0.0);
         // The seeded fallback (cap 0) averages draws and converges to the expectation.
-        let sampled = score_with_cap(&t, &p, 0, "u", 4000, 0);
+        let sampled = score_with_cap(&b(), &t, &p, 0, "u", 4000, 0);
         assert!(!sampled.exact);
         assert_eq!(sampled.draws, 4000);
         assert!(
@@ -570,8 +605,8 @@ mod tests {
             steps: &steps,
             params: &wrong,
         };
-        let a = score_with_cap(&t, &p, 3, "u", 4, 0);
-        let b = score_with_cap(&t, &p, 3, "u", 4, 0);
+        let a = score_with_cap(&b(), &t, &p, 3, "u", 4, 0);
+        let b = score_with_cap(&b(), &t, &p, 3, "u", 4, 0);
         assert_eq!(a, b, "same seed, same draws");
         assert!(a.params_from_plan < steps.len() as f64);
     }

@@ -100,6 +100,7 @@ impl Scenario for Blocks {
     type Params = step_world::AssistanceParams;
     type Task = Task;
     type SolveOptions = SolveOptions;
+    type Target = step_world::Goal;
 
     fn name(&self) -> &str {
         &self.tasks.scenario
@@ -125,6 +126,18 @@ impl Scenario for Blocks {
 
     fn goal_distance(&self, task: &Task, state: &State) -> u32 {
         task.distance(state)
+    }
+
+    fn distance(&self, a: &State, b: &State) -> u32 {
+        step_world::distance(a, b)
+    }
+
+    fn target(&self, state: &State) -> Result<step_world::Goal, ScenarioError> {
+        Ok(step_world::Goal::new(state))
+    }
+
+    fn target_distance(&self, target: &step_world::Goal, state: &State) -> u32 {
+        target.distance(state)
     }
 
     fn step_text(&self, step: &StepAction) -> String {

@@ -11,6 +11,7 @@
 //! * `d_T` is 0 at the end of the plan and nowhere before it the plan could have stopped
 //!   (a plan is optimal, so no earlier state meets the goal);
 //! * the change between consecutive states is described in words (not empty);
+//! * a state is at distance 0 from itself, exact and up to relabeling;
 //! * every task is found by its own name, in any case.
 //!
 //! A team writing a scenario runs it on theirs (the block world's and the PDDL
@@ -88,6 +89,12 @@ pub fn check<S: Scenario>(
                 return Err(at(format!(
                     "its compact form reads back as other objects\n{compact}"
                 )));
+            }
+            let itself = scn
+                .target(state)
+                .map_err(|e| at(format!("not a target of the final-state distance: {e}")))?;
+            if scn.target_distance(&itself, state) != 0 || scn.distance(state, state) != 0 {
+                return Err(at("a state is at a distance from itself".into()));
             }
             let d = scn.goal_distance(task, state);
             let last = i + 1 == plan.states.len();

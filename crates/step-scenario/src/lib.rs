@@ -69,7 +69,16 @@ pub struct Solution<S: Scenario + ?Sized> {
 /// A world STEP can plan in. See the [crate docs](crate).
 pub trait Scenario: Send + Sync + 'static {
     /// A workstation state: the objects, and the hidden part (the arms).
-    type State: Clone + PartialEq + Eq + Hash + Debug + Send + Sync + Serialize + DeserializeOwned;
+    type State: Clone
+        + PartialEq
+        + Eq
+        + Ord
+        + Hash
+        + Debug
+        + Send
+        + Sync
+        + Serialize
+        + DeserializeOwned;
     /// One step: one action per arm.
     type Step: Clone + PartialEq + Eq + Hash + Debug + Send + Sync + Serialize + DeserializeOwned;
     /// The assistance parameters of one outcome of a step.
@@ -78,6 +87,9 @@ pub trait Scenario: Send + Sync + 'static {
     type Task: Debug + Send + Sync;
     /// The symbolic planner's bounds.
     type SolveOptions: Clone + Debug + Default + Send + Sync;
+    /// Any state as a target of the relabeling-invariant distance (the evaluation's
+    /// final-state error to a recorded `S_n`), precomputed.
+    type Target: Send + Sync;
 
     /// The scenario's name, as results name it (`blocks`).
     fn name(&self) -> &str;
@@ -95,6 +107,15 @@ pub trait Scenario: Send + Sync + 'static {
     /// `d_T`: the distance of `state` to the task's goal, minimised over the
     /// interchangeable objects' relabelings (0: the goal is met).
     fn goal_distance(&self, task: &Self::Task, state: &Self::State) -> u32;
+
+    /// `d`: how many (object, attribute) values of the visible part differ, exact labels.
+    fn distance(&self, a: &Self::State, b: &Self::State) -> u32;
+    /// `state` as a target of [`Self::target_distance`]: the relabeling-invariant
+    /// distance to it, precomputed.
+    fn target(&self, state: &Self::State) -> Result<Self::Target, ScenarioError>;
+    /// The distance of `state` to `target`, minimised over the interchangeable objects'
+    /// relabelings (0: `state` is the target up to relabeling).
+    fn target_distance(&self, target: &Self::Target, state: &Self::State) -> u32;
 
     /// The task names, in task-file order.
     fn task_names(&self) -> Vec<&str> {

@@ -92,6 +92,7 @@ impl Scenario for PddlWorld {
     type Params = Vec<Option<String>>;
     type Task = PddlTask;
     type SolveOptions = SearchOptions;
+    type Target = step_pddl::ViewGoal;
 
     fn name(&self) -> &str {
         &self.inner.manifest().name
@@ -118,6 +119,21 @@ impl Scenario for PddlWorld {
 
     fn goal_distance(&self, task: &PddlTask, state: &ViewState) -> u32 {
         task.distance(&self.inner.view, state)
+    }
+
+    fn distance(&self, a: &ViewState, b: &ViewState) -> u32 {
+        self.inner.view.distance(a, b)
+    }
+
+    fn target(&self, state: &ViewState) -> Result<step_pddl::ViewGoal, ScenarioError> {
+        self.inner
+            .view
+            .goal(&self.inner.world, state)
+            .map_err(|e| ScenarioError::State(e.to_string()))
+    }
+
+    fn target_distance(&self, target: &step_pddl::ViewGoal, state: &ViewState) -> u32 {
+        target.distance(&self.inner.view, state)
     }
 
     fn step_text(&self, step: &Step) -> String {

@@ -65,6 +65,16 @@ impl Scenario for LosesTheRightArm {
     type Params = step_world::AssistanceParams;
     type Task = Task;
     type SolveOptions = SolveOptions;
+    type Target = step_world::Goal;
+    fn distance(&self, a: &State, b: &State) -> u32 {
+        self.0.distance(a, b)
+    }
+    fn target(&self, s: &State) -> Result<step_world::Goal, ScenarioError> {
+        self.0.target(s)
+    }
+    fn target_distance(&self, t: &step_world::Goal, s: &State) -> u32 {
+        self.0.target_distance(t, s)
+    }
     fn name(&self) -> &str {
         self.0.name()
     }
