@@ -34,6 +34,15 @@
 //!
 //! Every run returns a [`PlanResult`]; a stage whose answer stays invalid after the
 //! re-asks is a [`StageFailure`] in it, never a default.
+//!
+//! **Any scenario.** The pipeline, the schedules, the parsers and the oracle know the
+//! world only through [`step_scenario::Scenario`]: `Pipeline<S>`, `Planner<S>`,
+//! `PlanResult<S::State, S::Step, S::Params>` (the `…Of<S>` aliases), with the block
+//! world (`step_scenario::Blocks`) as the default type, so block-world callers write
+//! `Planner`, `PlanResult` as before. A scenario written as data plans with
+//! `Planner::llm_in(model, recorder, selection, Arc::new(scenario), pool, config)` and
+//! `Planner::oracle_in(..)`, with its own prompt templates (`tests/blocksworld.rs`).
+//! The simulated model [`SimModel`] still answers block-world prompts only.
 
 mod config;
 mod error;

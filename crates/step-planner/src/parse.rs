@@ -2,19 +2,21 @@
 //!
 //! * **Task**: the answer (or, failing that, its last non-empty line) with an optional
 //!   `Task:` prefix, quotes, `*` emphasis and a trailing `.` removed, matched against the
-//!   task list ignoring case and spacing ([`step_world::TaskSet::get`]). Anything else
+//!   task list ignoring case and spacing ([`Scenario::find_task`]). Anything else
 //!   is rejected — never mapped to the nearest name.
 //! * **State**: the JSON object inside the first ```` ```json ```` (or bare ```` ``` ````)
-//!   code fence, else the text from the first `{` to its matching `}`; parsed with
-//!   [`State::from_json`] (blocks 1..5, the attribute values of SPEC §2.1, all four
-//!   attributes of all five blocks). The arms' modes come from the action history.
-//! * **Actions**: one step per non-empty line, `Left: <action> | Right: <action>` or
-//!   `<left, right>`. A line may start with a list marker — `1.`, `1)`, `-`, `*` or
+//!   code fence, else the text from the first `{` to its matching `}`; read by
+//!   [`Scenario::read_state_json`] (in the block world: blocks 1..5, the attribute values
+//!   of SPEC §2.1, all four attributes of all five blocks). The hidden part (the arms'
+//!   modes) comes from the action history.
+//! * **Actions**: one step per non-empty line, read by [`Scenario::parse_step`] (in the
+//!   block world `Left: <action> | Right: <action>` or `<left, right>`). A line may start with a list marker — `1.`, `1)`, `-`, `*` or
 //!   `Step 3:` — which is stripped; code-fence lines are skipped. Every other line must
 //!   be a step: a line that is not is an error naming it (no line is silently dropped).
-//! * **Compact state** **\[ext\]** ([`StateText::Compact`]): the lines that start with
-//!   `N:` or `block N:` (inside a code fence, or anywhere), parsed with
-//!   [`State::from_compact`]; other lines (a lead-in sentence) are ignored, as the text
+//! * **Compact state** **\[ext\]** ([`StateText::Compact`]): the lines
+//!   [`Scenario::is_compact_line`] recognises (in the block world those that start with
+//!   `N:` or `block N:`), inside a code fence or anywhere, read by
+//!   [`Scenario::read_state_compact`]; other lines (a lead-in sentence) are ignored, as the text
 //!   around a JSON object is.
 //! * **Fused propagation** **\[ext\]**: `Change: <description>` then `Next state:` then
 //!   the state in the requested form.
