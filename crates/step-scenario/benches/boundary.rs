@@ -5,7 +5,8 @@
 //! Over every state and step of the optimal plans of the 8 tasks from the flat start:
 //! `outcomes` and `d_T` per second, direct and through `Scenario` (called from generic
 //! code, as the planner calls them), with the ratio; and the symbolic planner's total
-//! time over the 8 plans, both ways. Nothing is asserted: timings belong here.
+//! time over the 8 plans, both ways. Each figure is the best of five interleaved rounds.
+//! Nothing is asserted: timings belong here.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -17,6 +18,9 @@ use step_scenario::{Blocks, Scenario};
 use step_world::solver::{SolveOptions, solve};
 use step_world::task::flat_start;
 use step_world::{State, StepAction, Task, TaskSet, outcomes};
+
+/// Interleaved rounds per figure.
+const ROUNDS: usize = 5;
 
 /// Items per second over `items`, repeated for at least `min`.
 fn rate<T>(items: &[T], min: Duration, mut f: impl FnMut(&T)) -> f64 {
@@ -78,38 +82,49 @@ fn main() {
         pairs.len(),
         states.len()
     );
-    let min = Duration::from_millis(1500);
-    let direct = rate(&pairs, min, |(s, a)| {
-        black_box(outcomes(black_box(s), black_box(a)).len());
-    });
-    let through = rate(&pairs, min, |(s, a)| {
-        black_box(outcomes_of(&blocks, black_box(s), black_box(a)));
-    });
+    // Interleaved rounds, the best of each: a loaded machine slows whichever runs when
+    // another build does, and the best round is the least disturbed.
+    let min = Duration::from_millis(700);
+    let (mut direct, mut through) = (0f64, 0f64);
+    for _ in 0..ROUNDS {
+        direct = direct.max(rate(&pairs, min, |(s, a)| {
+            black_box(outcomes(black_box(s), black_box(a)).len());
+        }));
+        through = through.max(rate(&pairs, min, |(s, a)| {
+            black_box(outcomes_of(&blocks, black_box(s), black_box(a)));
+        }));
+    }
     line("outcomes", direct, through);
-    let direct = rate(&states, min, |(t, s)| {
-        black_box(t.distance(black_box(s)));
-    });
-    let through = rate(&states, min, |(t, s)| {
-        black_box(distance_of(&blocks, t, black_box(s)));
-    });
+    let (mut direct, mut through) = (0f64, 0f64);
+    for _ in 0..ROUNDS {
+        direct = direct.max(rate(&states, min, |(t, s)| {
+            black_box(t.distance(black_box(s)));
+        }));
+        through = through.max(rate(&states, min, |(t, s)| {
+            black_box(distance_of(&blocks, t, black_box(s)));
+        }));
+    }
     line("d_T", direct, through);
     let start = flat_start();
-    let t0 = Instant::now();
-    let n_direct: usize = tasks
-        .tasks
-        .iter()
-        .map(|t| {
-            solve(&start, &t.relabeled, &SolveOptions::default())
-                .unwrap()
-                .steps
-                .len()
-        })
-        .sum();
-    let direct = t0.elapsed();
-    let t1 = Instant::now();
-    let n_through = solve_all(&blocks, &start);
-    let through = t1.elapsed();
-    assert_eq!(n_direct, n_through);
+    let (mut direct, mut through) = (Duration::MAX, Duration::MAX);
+    for _ in 0..ROUNDS {
+        let t0 = Instant::now();
+        let n_direct: usize = tasks
+            .tasks
+            .iter()
+            .map(|t| {
+                solve(&start, &t.relabeled, &SolveOptions::default())
+                    .unwrap()
+                    .steps
+                    .len()
+            })
+            .sum();
+        direct = direct.min(t0.elapsed());
+        let t1 = Instant::now();
+        let n_through = solve_all(&blocks, &start);
+        through = through.min(t1.elapsed());
+        assert_eq!(n_direct, n_through);
+    }
     println!(
         "planner, 8 tasks          direct {:>9.1?}   through the trait {:>9.1?}   trait/direct {:>6.3}",
         direct,
