@@ -37,13 +37,22 @@ fn own_folder() -> (tempfile::TempDir, PathBuf) {
     let tmp = tempfile::tempdir().unwrap();
     let dst = tmp.path().join("my-cell");
     std::fs::create_dir_all(&dst).unwrap();
-    for e in std::fs::read_dir(&src).unwrap() {
+    copy_tree(&src, &dst);
+    (tmp, dst)
+}
+
+/// Copies the files of `src` into `dst`, and its folders (the prompts), recursively.
+fn copy_tree(src: &Path, dst: &Path) {
+    std::fs::create_dir_all(dst).unwrap();
+    for e in std::fs::read_dir(src).unwrap() {
         let p = e.unwrap().path();
-        if p.is_file() {
-            std::fs::copy(&p, dst.join(p.file_name().unwrap())).unwrap();
+        let to = dst.join(p.file_name().unwrap());
+        if p.is_dir() {
+            copy_tree(&p, &to);
+        } else if p.is_file() {
+            std::fs::copy(&p, to).unwrap();
         }
     }
-    (tmp, dst)
 }
 
 const TASKS: [&str; 5] = [

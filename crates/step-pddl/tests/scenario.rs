@@ -128,7 +128,12 @@ fn a_folder_on_disk_loads_like_the_built_in() {
         disk.manifest().file,
         root.join("scenario.json").display().to_string()
     );
-    // A team's own folder may carry prompts.
+    // Its prompts are the built-in's, file for file.
+    assert_eq!(disk.prompts, builtin.prompts);
+    assert!(disk.prompts.contains_key("workstation.j2"));
+    // A manifest naming a prompts folder that is not there is an error; a team's own
+    // folder may carry its own prompts.
+    std::fs::remove_dir_all(root.join("prompts")).unwrap();
     let mut m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(root.join("scenario.json")).unwrap())
             .unwrap();
