@@ -183,10 +183,15 @@ impl Source {
             })
     }
 
-    /// `NAME|DIR`: a folder when `arg` contains a `/` or is an existing directory, else a
-    /// built-in name.
+    /// `NAME|DIR`: a folder when `arg` contains a `/` or is an existing directory (or is
+    /// a folder's `scenario.json`), else a built-in name.
     pub fn find(arg: &str) -> Result<Source, ScenarioError> {
         let path = Path::new(arg);
+        // The manifest itself names its folder.
+        if path.is_file() && path.file_name().is_some_and(|n| n == MANIFEST_FILE) {
+            let dir = path.parent().filter(|p| !p.as_os_str().is_empty());
+            return Ok(Source::Dir(dir.unwrap_or(Path::new(".")).to_path_buf()));
+        }
         if arg.contains('/') || arg.contains(std::path::MAIN_SEPARATOR) || path.is_dir() {
             return Ok(Source::Dir(path.to_path_buf()));
         }
@@ -664,6 +669,17 @@ impl PddlScenario {
         }
         let (tasks_text, tasks_file) = dir.tasks_text()?;
         let tasks = PddlTaskSet::parse(&tasks_text, &tasks_file, &world, &view, &start_view)?;
+        if tasks.scenario != m.name {
+            return Err(ScenarioError::field(
+                &tasks_file,
+                "scenario",
+                format!(
+                    "`{}`, but the manifest names the scenario `{}`",
+                    short(&tasks.scenario),
+                    short(&m.name)
+                ),
+            ));
+        }
         let prompts = dir.prompts()?;
         Ok(PddlScenario {
             dir,

@@ -7,7 +7,9 @@
 use std::path::PathBuf;
 
 use proptest::prelude::*;
-use step_pddl::{Domain, PddlError, Problem, StateView, World};
+use step_pddl::{
+    Domain, Manifest, PddlError, PddlScenario, PddlTaskSet, Problem, StateView, World,
+};
 
 fn data(name: &str) -> String {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -63,6 +65,16 @@ fn mutate(text: String) -> impl Strategy<Value = String> {
         s.replace_range(start..end, &with);
         s
     })
+}
+
+/// A file of the built-in Blocksworld scenario.
+fn blocksworld(rel: &str) -> String {
+    let (_, files) = step_pddl::scenario::BUILTIN
+        .iter()
+        .find(|(n, _)| *n == "blocksworld")
+        .unwrap();
+    let (_, bytes) = files.iter().find(|(p, _)| *p == rel).unwrap();
+    String::from_utf8(bytes.to_vec()).unwrap()
 }
 
 fn placed(e: &PddlError) -> bool {
@@ -136,6 +148,22 @@ proptest! {
                 let _ = view.outcomes(&world, s, &st);
                 let _ = view.explain(&world, s, &st);
             }
+        }
+    }
+
+    #[test]
+    fn mutated_manifests_and_task_files_never_panic(
+        m in mutate(blocksworld("scenario.json")),
+        t in mutate(blocksworld("tasks.json")),
+    ) {
+        if let Err(e) = Manifest::parse(&m, "m.json") {
+            let msg = e.to_string();
+            prop_assert!(msg.starts_with("m.json:"), "{msg}");
+        }
+        let s = PddlScenario::find("blocksworld").unwrap();
+        if let Err(e) = PddlTaskSet::parse(&t, "t.json", &s.world, &s.view, &s.start_view) {
+            let msg = e.to_string();
+            prop_assert!(msg.starts_with("t.json:"), "{msg}");
         }
     }
 }

@@ -119,6 +119,9 @@ fn load_dir(root: &Path) -> Result<PddlScenario, ScenarioError> {
 fn a_folder_on_disk_loads_like_the_built_in() {
     let (_tmp, root) = copy_of("blocksworld");
     let disk = load_dir(&root).unwrap();
+    // The manifest's own path names its folder too.
+    let by_manifest = PddlScenario::find(root.join("scenario.json").to_str().unwrap()).unwrap();
+    assert_eq!(by_manifest.dir.source, Source::Dir(root.clone()));
     let builtin = PddlScenario::find("blocksworld").unwrap();
     assert!(matches!(disk.dir.source, Source::Dir(_)));
     assert_eq!(disk.tasks.names(), builtin.tasks.names());
@@ -279,6 +282,14 @@ fn loader_errors_name_the_file_and_the_field() {
         std::fs::write(p, t).unwrap();
     });
     assert!(e.contains("domain.pddl:16:20: predicate `holdin`"), "{e}");
+    // The task file's scenario is the manifest's.
+    let e = error_after(|r| edit_json(&r.join("tasks.json"), |v| v["scenario"] = "blocks".into()));
+    assert!(
+        e.contains(
+            "tasks.json: scenario: `blocks`, but the manifest names the scenario `blocksworld`"
+        ),
+        "{e}"
+    );
     // A view error names its field.
     let e = error_after(|r| {
         edit_json(&r.join("state_view.json"), |v| {
