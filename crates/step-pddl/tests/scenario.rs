@@ -498,3 +498,29 @@ fn the_strict_schema_validates_real_states_and_refuses_others() {
     j["block f"] = serde_json::json!({"location": "table"});
     assert!(!validator.is_valid(&j));
 }
+
+#[test]
+fn a_folders_files_are_read_through_step_io() {
+    // A FIFO as the manifest is refused at once, not waited on.
+    let (_tmp, root) = copy_of("blocksworld");
+    let m = root.join("scenario.json");
+    std::fs::remove_file(&m).unwrap();
+    let made = std::process::Command::new("mkfifo")
+        .arg(&m)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    let e = ScenarioDir::find(root.to_str().unwrap())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("scenario.json") && e.contains("FIFO"), "{e}");
+    // A task file over the 4 MiB cap of a scenario file.
+    let e = error_after(|r| {
+        let big = format!("{{\"$comment\": \"{}\"}}", "x".repeat(5 << 20));
+        std::fs::write(r.join("tasks.json"), big).unwrap();
+    });
+    assert!(e.contains("tasks.json") && e.contains("4 MiB"), "{e}");
+    // Not UTF-8: the line is named.
+    let e = error_after(|r| std::fs::write(r.join("state_view.json"), b"{\n\xff}").unwrap());
+    assert!(e.contains("state_view.json") && e.contains("line 2"), "{e}");
+}
