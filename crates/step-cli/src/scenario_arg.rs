@@ -17,8 +17,9 @@ pub const DEFAULT_SCENARIO: &str = "blocks";
 /// The `--scenario` flag.
 #[derive(Args, Clone, Debug, Default)]
 pub struct ScenarioArg {
-    /// The scenario: a built-in name (blocks, blocksworld) or a scenario folder with a
-    /// scenario.json (default: blocks).
+    /// The scenario: the name of a built-in one (a folder under the repository's
+    /// scenarios/, embedded in the binary) or a scenario folder with a scenario.json
+    /// (default: blocks).
     #[arg(long, value_name = "NAME|DIR")]
     pub scenario: Option<String>,
 }
