@@ -119,6 +119,9 @@ fn load_dir(root: &Path) -> Result<PddlScenario, ScenarioError> {
 fn a_folder_on_disk_loads_like_the_built_in() {
     let (_tmp, root) = copy_of("blocksworld");
     let disk = load_dir(&root).unwrap();
+    // The manifest's own path names its folder too.
+    let by_manifest = PddlScenario::find(root.join("scenario.json").to_str().unwrap()).unwrap();
+    assert_eq!(by_manifest.dir.source, Source::Dir(root.clone()));
     let builtin = PddlScenario::find("blocksworld").unwrap();
     assert!(matches!(disk.dir.source, Source::Dir(_)));
     assert_eq!(disk.tasks.names(), builtin.tasks.names());
@@ -284,6 +287,14 @@ fn loader_errors_name_the_file_and_the_field() {
         std::fs::write(p, t).unwrap();
     });
     assert!(e.contains("domain.pddl:16:20: predicate `holdin`"), "{e}");
+    // The task file's scenario is the manifest's.
+    let e = error_after(|r| edit_json(&r.join("tasks.json"), |v| v["scenario"] = "blocks".into()));
+    assert!(
+        e.contains(
+            "tasks.json: scenario: `blocks`, but the manifest names the scenario `blocksworld`"
+        ),
+        "{e}"
+    );
     // A view error names its field.
     let e = error_after(|r| {
         edit_json(&r.join("state_view.json"), |v| {
@@ -491,4 +502,30 @@ fn the_strict_schema_validates_real_states_and_refuses_others() {
     let mut j = s.view.to_json(&s.start_view, false);
     j["block f"] = serde_json::json!({"location": "table"});
     assert!(!validator.is_valid(&j));
+}
+
+#[test]
+fn a_folders_files_are_read_through_step_io() {
+    // A FIFO as the manifest is refused at once, not waited on.
+    let (_tmp, root) = copy_of("blocksworld");
+    let m = root.join("scenario.json");
+    std::fs::remove_file(&m).unwrap();
+    let made = std::process::Command::new("mkfifo")
+        .arg(&m)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    let e = ScenarioDir::find(root.to_str().unwrap())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("scenario.json") && e.contains("FIFO"), "{e}");
+    // A task file over the 4 MiB cap of a scenario file.
+    let e = error_after(|r| {
+        let big = format!("{{\"$comment\": \"{}\"}}", "x".repeat(5 << 20));
+        std::fs::write(r.join("tasks.json"), big).unwrap();
+    });
+    assert!(e.contains("tasks.json") && e.contains("4 MiB"), "{e}");
+    // Not UTF-8: the line is named.
+    let e = error_after(|r| std::fs::write(r.join("state_view.json"), b"{\n\xff}").unwrap());
+    assert!(e.contains("state_view.json") && e.contains("line 2"), "{e}");
 }
