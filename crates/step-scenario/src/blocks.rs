@@ -4,11 +4,22 @@
 
 use std::sync::Arc;
 
-use step_world::solver::{SolveOptions, best_outcome, solve};
-use step_world::{Arms, BlockId, State, StepAction, Task, TaskSet};
+use std::str::FromStr;
 
-use crate::describe::describe_change;
-use crate::{Scenario, ScenarioError, Solution};
+use rand::Rng;
+use step_world::action::PlaceTarget;
+use step_world::solver::{SolveOptions, best_outcome, solve};
+use step_world::task::flat_start;
+use step_world::{
+    ArmAction, ArmMode, Arms, BlockId, BlockState, Location, Orientation, Side, SpecificLocation,
+    State, StepAction, Task, TaskSet, TopFace,
+};
+
+use crate::describe::{describe_change, read_change};
+use crate::{REGIONS, Scenario, ScenarioError, Solution};
+
+/// A block's four attributes, in the order its answers give them.
+const ATTRIBUTES: [&str; 4] = ["location", "orientation", "top_face", "specific_location"];
 
 /// The block world's prompt templates (`scenarios/blocks/prompts/`), embedded.
 pub const PROMPTS: [(&str, &str); 13] = [
@@ -240,5 +251,181 @@ impl Scenario for Blocks {
 
     fn renderer(&self) -> &str {
         "blocks"
+    }
+
+    // --- what the simulated model knows ---
+
+    fn object_attributes(&self, _object: usize) -> Vec<String> {
+        ATTRIBUTES.iter().map(|a| (*a).to_string()).collect()
+    }
+
+    fn object_values(&self, state: &State, object: usize) -> Vec<String> {
+        let Some(&b) = BlockId::ALL.get(object) else {
+            return Vec::new();
+        };
+        let bs = state.block(b);
+        vec![
+            bs.location.to_string(),
+            bs.orientation.to_string(),
+            bs.top_face.to_string(),
+            bs.specific_location.to_string(),
+        ]
+    }
+
+    /// The attribute's values in step-world's fixed order ([`Location::all`],
+    /// [`Orientation::ALL`], …), the same for every block.
+    fn attribute_values(&self, _object: usize, attribute: &str) -> Vec<String> {
+        fn texts<T: ToString>(all: &[T]) -> Vec<String> {
+            all.iter().map(ToString::to_string).collect()
+        }
+        match attribute {
+            "location" => texts(&Location::all()),
+            "orientation" => texts(Orientation::ALL),
+            "top_face" => texts(TopFace::ALL),
+            "specific_location" => texts(SpecificLocation::ALL),
+            _ => Vec::new(),
+        }
+    }
+
+    fn with_value(
+        &self,
+        state: &State,
+        object: usize,
+        attribute: &str,
+        value: &str,
+    ) -> Option<State> {
+        let b = *BlockId::ALL.get(object)?;
+        let mut next = *state;
+        let bs = next.block_mut(b);
+        match attribute {
+            "location" => bs.location = Location::from_str(value).ok()?,
+            "orientation" => bs.orientation = Orientation::from_str(value).ok()?,
+            "top_face" => bs.top_face = TopFace::from_str(value).ok()?,
+            "specific_location" => {
+                bs.specific_location = SpecificLocation::from_str(value).ok()?;
+            }
+            _ => return None,
+        }
+        Some(next)
+    }
+
+    /// `block N`.
+    fn object_key(&self, object: usize) -> String {
+        format!("block {}", object + 1)
+    }
+
+    /// `N`.
+    fn compact_key(&self, object: usize) -> String {
+        (object + 1).to_string()
+    }
+
+    fn read_change(&self, before: &State, description: &str) -> Option<State> {
+        read_change(before, description)
+    }
+
+    fn task_consistent(&self, task: &Task, state: &State) -> bool {
+        task.relabeled.consistent(state)
+    }
+
+    /// Every block lying on its face on the table ([`flat_start`]).
+    fn described_start(&self) -> State {
+        flat_start()
+    }
+
+    /// One arm's action, any of [`ArmAction::all`], the other arm idle.
+    fn random_step(&self, rng: &mut dyn rand::RngCore) -> StepAction {
+        let all = ArmAction::all();
+        let a = all
+            .get(rng.random_range(0..all.len()))
+            .copied()
+            .unwrap_or(ArmAction::Idle);
+        if rng.random_bool(0.5) {
+            StepAction::new(a, ArmAction::Idle)
+        } else {
+            StepAction::new(ArmAction::Idle, a)
+        }
+    }
+
+    fn idle_step(&self) -> Option<StepAction> {
+        Some(StepAction::IDLE)
+    }
+
+    /// The left arm's action with the right idle, then the right's with the left idle
+    /// (an arm that idles anyway gives no step).
+    fn single_arm_steps(&self, step: &StepAction) -> Vec<StepAction> {
+        [
+            StepAction::new(step.left, ArmAction::Idle),
+            StepAction::new(ArmAction::Idle, step.right),
+        ]
+        .into_iter()
+        .filter(|s| *s != StepAction::IDLE)
+        .collect()
+    }
+
+    /// A block the log shows held is in that gripper; a block's last placement verb
+    /// fixes its orientation and, for a table placement, that it is on the table.
+    fn settle_by_history(&self, seen: &State, history: &[StepAction]) -> State {
+        let mut seen = *seen;
+        let arms = Arms::after(history);
+        for b in BlockId::ALL {
+            let held_by = [Side::Left, Side::Right]
+                .into_iter()
+                .find(|side| arms.get(*side) == ArmMode::Holding(b));
+            if let Some(side) = held_by {
+                *seen.block_mut(b) = BlockState::held(side);
+                continue;
+            }
+            let last = history
+                .iter()
+                .rev()
+                .flat_map(|s| [s.left, s.right])
+                .find(|a| a.block() == Some(b) && !matches!(a, ArmAction::Pick(_)));
+            if let Some((_, orientation, target)) = last.and_then(ArmAction::placement) {
+                let bs = seen.block_mut(b);
+                bs.orientation = orientation;
+                if target == PlaceTarget::Table {
+                    bs.location = Location::Table;
+                    bs.specific_location = SpecificLocation::Na;
+                }
+            }
+        }
+        seen
+    }
+
+    /// A block's location does not drift (a propagated block stays where the step put
+    /// it); its orientation, top face and spot on its base do.
+    fn drifting_attributes(&self, _object: usize) -> Vec<String> {
+        ATTRIBUTES
+            .iter()
+            .skip(1)
+            .map(|a| (*a).to_string())
+            .collect()
+    }
+
+    /// A table block by a fixed region per block, a held block by its gripper, a placed
+    /// one "on the structure".
+    fn scene_regions(&self, state: &State) -> String {
+        let mut lines = Vec::new();
+        for (b, bs) in state.iter() {
+            let r = match bs.location {
+                Location::Gripper(side) => format!("in the {side} gripper"),
+                Location::Table => REGIONS
+                    .get(b.index())
+                    .copied()
+                    .unwrap_or("center")
+                    .to_string(),
+                Location::On(_) => "center, on the structure".to_string(),
+            };
+            lines.push(format!("block {b}: {r}"));
+        }
+        lines.join("\n")
+    }
+
+    /// At most 60 000 expansions: a model's plan is a quick one.
+    fn sim_solve_options(&self) -> SolveOptions {
+        SolveOptions {
+            max_expansions: 60_000,
+            ..SolveOptions::default()
+        }
     }
 }

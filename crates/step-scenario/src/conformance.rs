@@ -11,7 +11,12 @@
 //! * `d_T` is 0 at the end of the plan and nowhere before it the plan could have stopped
 //!   (a plan is optimal, so no earlier state meets the goal);
 //! * the change between consecutive states is described in words (not empty);
-//! * every task is found by its own name, in any case.
+//! * every task is found by its own name, in any case;
+//! * what the simulated model knows ([`Scenario::object_values`] and the methods after
+//!   it): every object's values are among those its attributes can show, setting a value
+//!   it has changes nothing, each change in words reads back as the next state, a goal
+//!   state is consistent with its task, the described start reads back, random steps
+//!   read back, and the idle step (if any) changes nothing.
 //!
 //! A team writing a scenario runs it on theirs (the block world's and the PDDL
 //! scenarios' tests do).
@@ -136,7 +141,116 @@ pub fn check<S: Scenario>(
             }
             out.steps += 1;
         }
+        for (i, state) in plan.states.iter().enumerate() {
+            knowledge(scn, state, plan.states.get(i + 1))
+                .map_err(|e| format!("task {name}, state {i}: {e}"))?;
+        }
+        if let Some(goal) = plan.states.last()
+            && !scn.task_consistent(task, goal)
+        {
+            return Err(format!("task {name}: its goal is not consistent with it"));
+        }
         out.plans += 1;
     }
+    let begin = scn.described_start();
+    let json = scn.state_json(&begin);
+    if scn.read_state_json(&json, &[]).ok().as_ref() != Some(&begin) {
+        return Err(format!(
+            "the described start's JSON view does not read back\n{json}"
+        ));
+    }
+    let mut rng = SplitMix(7);
+    for _ in 0..RANDOM_STEPS {
+        let step = scn.random_step(&mut rng);
+        let text = scn.step_text(&step);
+        if scn.parse_step(&text).ok().as_ref() != Some(&step) {
+            return Err(format!(
+                "a random step's text {text:?} reads back as another step"
+            ));
+        }
+    }
+    if let Some(idle) = scn.idle_step() {
+        let outcomes = scn.outcomes(start, &idle);
+        if outcomes.is_empty() || outcomes.iter().any(|(_, s)| !scn.same_objects(s, start)) {
+            return Err("the idle step changes the start or cannot be done".into());
+        }
+    }
     Ok(out)
+}
+
+/// Random steps [`check`] reads back.
+const RANDOM_STEPS: usize = 200;
+
+/// What the simulated model's knowledge promises about `state` (and the plan's next
+/// state): every object's values are values its attributes can show, in attribute
+/// order; setting a value it has changes nothing; the change to `next` in words reads
+/// back as `next`'s objects.
+fn knowledge<S: Scenario>(
+    scn: &S,
+    state: &S::State,
+    next: Option<&S::State>,
+) -> Result<(), String> {
+    for (object, label) in scn.objects().iter().enumerate() {
+        let attributes = scn.object_attributes(object);
+        let values = scn.object_values(state, object);
+        if attributes.is_empty() || values.len() != attributes.len() {
+            return Err(format!(
+                "object {label}: {} values for the attributes {attributes:?}",
+                values.len()
+            ));
+        }
+        for (a, v) in attributes.iter().zip(&values) {
+            if !scn.attribute_values(object, a).contains(v) {
+                return Err(format!(
+                    "object {label}: its {a} `{v}` is not among the values {a} can show"
+                ));
+            }
+            if scn.with_value(state, object, a, v).as_ref() != Some(state) {
+                return Err(format!(
+                    "object {label}: setting its {a} to its own value `{v}` changes the state"
+                ));
+            }
+        }
+        if scn
+            .drifting_attributes(object)
+            .iter()
+            .any(|a| !attributes.contains(a))
+        {
+            return Err(format!(
+                "object {label}: a drifting attribute it does not have"
+            ));
+        }
+    }
+    if let Some(next) = next {
+        let words = scn.describe_change(state, next);
+        match scn.read_change(state, &words) {
+            Some(back) if scn.same_objects(&back, next) => {}
+            _ => return Err(format!("the change {words:?} does not read back")),
+        }
+    }
+    Ok(())
+}
+
+/// A small deterministic random source for the random-step check (splitmix64).
+struct SplitMix(u64);
+
+impl rand::RngCore for SplitMix {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    fn next_u32(&mut self) -> u32 {
+        (self.next_u64() >> 32) as u32
+    }
+
+    fn fill_bytes(&mut self, dest: &mut [u8]) {
+        for chunk in dest.chunks_mut(8) {
+            let bytes = self.next_u64().to_le_bytes();
+            chunk.copy_from_slice(bytes.get(..chunk.len()).unwrap_or(&[]));
+        }
+    }
 }

@@ -189,4 +189,101 @@ pub trait Scenario: Send + Sync + 'static {
     fn prompt_sources(&self) -> Vec<(String, String)>;
     /// The renderer that draws this scenario's images (`blocks`, `stacks`).
     fn renderer(&self) -> &str;
+
+    // --- what the simulated model knows ---
+    //
+    // The simulated model `sim` (step-planner) answers only from its request; these
+    // methods are the world knowledge it answers with: each object's attributes and the
+    // values they can show (misperception and drift replace a value by another), the
+    // start the workstation description implies (the action log is replayed from it),
+    // the steps it can hallucinate, and reading its own change descriptions back. An
+    // object is named by its index in [`Scenario::objects`].
+
+    /// The attributes of object `object`, in the order its answers give them.
+    fn object_attributes(&self, object: usize) -> Vec<String>;
+    /// Object `object`'s attribute values in `state`, in [`Scenario::object_attributes`]
+    /// order (empty: no such object).
+    fn object_values(&self, state: &Self::State, object: usize) -> Vec<String>;
+    /// Every value `attribute` of object `object` can show, in a fixed order; a state's
+    /// value is one of them.
+    fn attribute_values(&self, object: usize, attribute: &str) -> Vec<String>;
+    /// `state` with `attribute` of object `object` set to `value`, nothing else changed
+    /// and nothing checked against the rules (a misperceived state need not be legal);
+    /// None if `value` is not a value of that attribute.
+    fn with_value(
+        &self,
+        state: &Self::State,
+        object: usize,
+        attribute: &str,
+        value: &str,
+    ) -> Option<Self::State>;
+    /// Object `object`'s key in the JSON view (`block 1`).
+    fn object_key(&self, object: usize) -> String;
+    /// Object `object`'s key in the compact form (the JSON key unless said otherwise).
+    fn compact_key(&self, object: usize) -> String {
+        self.object_key(object)
+    }
+    /// The state [`Scenario::describe_change`]'s text `description` leads to from
+    /// `before` (the hidden part as in `before`); None if the text is not of that form.
+    fn read_change(&self, before: &Self::State, description: &str) -> Option<Self::State>;
+    /// Whether `task` is still possible from `state` (`T ∈ Tp(S)`).
+    fn task_consistent(&self, task: &Self::Task, state: &Self::State) -> bool;
+    /// The start the prompts' workstation description implies (the block world: every
+    /// block lying on its face on the table; a PDDL scenario: its problem's `:init`).
+    fn described_start(&self) -> Self::State;
+    /// Some step of the scenario, drawn from `rng` (a hallucinated step).
+    fn random_step(&self, rng: &mut dyn rand::RngCore) -> Self::Step;
+    /// The step in which every arm does nothing, if the scenario has one.
+    fn idle_step(&self) -> Option<Self::Step> {
+        None
+    }
+    /// `step` one arm at a time (each arm's action with the others doing nothing), for
+    /// replaying a step that cannot be done whole; empty when the scenario cannot split
+    /// a step (the default).
+    fn single_arm_steps(&self, _step: &Self::Step) -> Vec<Self::Step> {
+        Vec::new()
+    }
+    /// What the action history settles about a perceived state, as a model reading the
+    /// log could work out. The default: the hidden part only
+    /// ([`Scenario::with_hidden_after`]).
+    fn settle_by_history(&self, seen: &Self::State, history: &[Self::Step]) -> Self::State {
+        self.with_hidden_after(seen, history)
+    }
+    /// The attributes of object `object` that drift in a propagated state (every one
+    /// unless said otherwise).
+    fn drifting_attributes(&self, object: usize) -> Vec<String> {
+        self.object_attributes(object)
+    }
+    /// Where each object is in an image of `state`, one line per object (the answer to
+    /// the regions question). The default names a fixed region per object, in order, as
+    /// nothing of a scene's layout is known generically.
+    fn scene_regions(&self, state: &Self::State) -> String {
+        let _ = state;
+        (0..self.objects().len())
+            .map(|i| {
+                let region = REGIONS.get(i % REGIONS.len()).copied().unwrap_or("center");
+                format!("{}: {region}", self.object_key(i))
+            })
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+    /// The symbolic planner's bounds when a simulated model plans (the default bounds
+    /// unless said otherwise).
+    fn sim_solve_options(&self) -> Self::SolveOptions {
+        Self::SolveOptions::default()
+    }
 }
+
+/// The nine image regions a regions answer names, in the order
+/// [`Scenario::scene_regions`] gives them out by default.
+pub const REGIONS: [&str; 9] = [
+    "center left",
+    "bottom center",
+    "center right",
+    "top left",
+    "top right",
+    "center",
+    "bottom left",
+    "bottom right",
+    "top center",
+];

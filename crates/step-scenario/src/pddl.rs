@@ -18,6 +18,8 @@
 
 use std::sync::Arc;
 
+use rand::Rng;
+
 use serde_json::Value;
 use step_pddl::search::{SearchOptions, plan};
 use step_pddl::tasks::PddlTask;
@@ -58,6 +60,12 @@ impl PddlWorld {
     /// The default start (the problem's `:init`) as a state.
     pub fn start(&self) -> ViewState {
         self.inner.start_view.clone()
+    }
+
+    /// The visible slot of object `object` (its index in [`Scenario::objects`]): its index
+    /// among all slots, and the slot.
+    fn visible_slot(&self, object: usize) -> Option<(usize, &step_pddl::view::Slot)> {
+        self.visible().nth(object)
     }
 
     /// The indices of the visible slots.
@@ -359,5 +367,154 @@ impl Scenario for PddlWorld {
 
     fn renderer(&self) -> &str {
         &self.inner.renderer().name
+    }
+
+    // --- what the simulated model knows ---
+
+    fn object_attributes(&self, object: usize) -> Vec<String> {
+        self.visible_slot(object)
+            .and_then(|(_, slot)| self.inner.view.classes.get(slot.class))
+            .map(|c| c.attributes.clone())
+            .unwrap_or_default()
+    }
+
+    fn object_values(&self, state: &ViewState, object: usize) -> Vec<String> {
+        self.visible_slot(object)
+            .and_then(|(i, _)| state.values.get(i))
+            .and_then(Clone::clone)
+            .unwrap_or_default()
+    }
+
+    /// The view's values of the attribute over every object of the class
+    /// ([`step_pddl::StateView::attribute_values`]), sorted.
+    fn attribute_values(&self, object: usize, attribute: &str) -> Vec<String> {
+        let Some((_, slot)) = self.visible_slot(object) else {
+            return Vec::new();
+        };
+        self.inner
+            .view
+            .attribute_values(&self.inner.world, slot.class, attribute)
+            .unwrap_or_default()
+    }
+
+    fn with_value(
+        &self,
+        state: &ViewState,
+        object: usize,
+        attribute: &str,
+        value: &str,
+    ) -> Option<ViewState> {
+        let (i, _) = self.visible_slot(object)?;
+        let k = self
+            .object_attributes(object)
+            .iter()
+            .position(|a| a == attribute)?;
+        if !self
+            .attribute_values(object, attribute)
+            .iter()
+            .any(|v| v == value)
+        {
+            return None;
+        }
+        let mut next = state.clone();
+        let slot = next.values.get_mut(i)?.as_mut()?.get_mut(k)?;
+        *slot = value.to_string();
+        Some(next)
+    }
+
+    /// The view's key (`block a`).
+    fn object_key(&self, object: usize) -> String {
+        self.visible_slot(object)
+            .map(|(_, s)| s.key.clone())
+            .unwrap_or_default()
+    }
+
+    /// Reads [`Scenario::describe_change`]'s sentences (`Block a goes from table to
+    /// gripper.`, `Key goes attribute from p to q, …`) back.
+    fn read_change(&self, before: &ViewState, description: &str) -> Option<ViewState> {
+        let text = description.trim();
+        if text == "No object changes." || text.ends_with("nothing changes.") {
+            return Some(before.clone());
+        }
+        let keys: Vec<(usize, Vec<String>)> = (0..self.objects().len())
+            .map(|i| (i, step_pddl::tokens(&self.object_key(i))))
+            .collect();
+        let mut after = before.clone();
+        let mut read = 0;
+        for sentence in text.split_terminator(". ").map(|s| s.trim_end_matches('.')) {
+            let (key, changes) = sentence.trim().split_once(" goes ")?;
+            let key = step_pddl::tokens(key);
+            let (object, _) = keys.iter().find(|(_, k)| *k == key)?;
+            let attributes = self.object_attributes(*object);
+            for change in changes.split(", ") {
+                let (attribute, rest) = match change.strip_prefix("from ") {
+                    Some(rest) if attributes.len() == 1 => (attributes.first()?.as_str(), rest),
+                    _ => {
+                        let (a, rest) = change.split_once(" from ")?;
+                        (a.trim(), rest)
+                    }
+                };
+                let (_, to) = rest.split_once(" to ")?;
+                after = self.with_value(&after, *object, attribute, to.trim())?;
+            }
+            read += 1;
+        }
+        (read > 0).then_some(after)
+    }
+
+    /// `T ∈ Tp(S)` by the task file's neutral poses
+    /// ([`step_pddl::tasks::PddlTaskSet::possible_tasks`]).
+    fn task_consistent(&self, task: &PddlTask, state: &ViewState) -> bool {
+        self.inner
+            .tasks
+            .possible_tasks(&self.inner.view, state)
+            .contains(&task.name.as_str())
+    }
+
+    /// The problem's `:init`.
+    fn described_start(&self) -> ViewState {
+        self.start()
+    }
+
+    /// One arm's action text with any objects it can take (of those a ground action
+    /// stands for), the other arms doing nothing when the view has a no-op text.
+    fn random_step(&self, rng: &mut dyn rand::RngCore) -> Step {
+        let view = &self.inner.view;
+        let mut entries: Vec<(usize, usize, Vec<step_pddl::ObjectId>)> = view
+            .index_entries()
+            .filter(|(_, actions)| !actions.is_empty())
+            .map(|((e, arm, args), _)| (arm, e, args.clone()))
+            .collect();
+        entries.sort_unstable();
+        entries.dedup();
+        let noop = view.actions.iter().position(|a| a.noop);
+        let idle = |_| step_pddl::view::ArmStep {
+            action: noop.unwrap_or(0),
+            args: Vec::new(),
+        };
+        let mut arms: Vec<step_pddl::view::ArmStep> = (0..view.arms.len()).map(idle).collect();
+        if let Some((arm, e, args)) = entries.get(rng.random_range(0..entries.len().max(1))) {
+            if let Some(a) = arms.get_mut(*arm) {
+                *a = step_pddl::view::ArmStep {
+                    action: *e,
+                    args: args.clone(),
+                };
+            }
+        }
+        Step { arms }
+    }
+
+    /// Every arm on the view's no-op text, if it has one.
+    fn idle_step(&self) -> Option<Step> {
+        let view = &self.inner.view;
+        let noop = view.actions.iter().position(|a| a.noop)?;
+        Some(Step {
+            arms: (0..view.arms.len())
+                .map(|_| step_pddl::view::ArmStep {
+                    action: noop,
+                    args: Vec::new(),
+                })
+                .collect(),
+        })
     }
 }

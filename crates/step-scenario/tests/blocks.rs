@@ -150,6 +150,36 @@ impl Scenario for LosesTheRightArm {
     fn renderer(&self) -> &str {
         self.0.renderer()
     }
+    fn object_attributes(&self, o: usize) -> Vec<String> {
+        self.0.object_attributes(o)
+    }
+    fn object_values(&self, s: &State, o: usize) -> Vec<String> {
+        self.0.object_values(s, o)
+    }
+    fn attribute_values(&self, o: usize, a: &str) -> Vec<String> {
+        self.0.attribute_values(o, a)
+    }
+    fn with_value(&self, s: &State, o: usize, a: &str, v: &str) -> Option<State> {
+        self.0.with_value(s, o, a, v)
+    }
+    fn object_key(&self, o: usize) -> String {
+        self.0.object_key(o)
+    }
+    fn compact_key(&self, o: usize) -> String {
+        self.0.compact_key(o)
+    }
+    fn read_change(&self, s: &State, d: &str) -> Option<State> {
+        self.0.read_change(s, d)
+    }
+    fn task_consistent(&self, t: &Task, s: &State) -> bool {
+        self.0.task_consistent(t, s)
+    }
+    fn described_start(&self) -> State {
+        self.0.described_start()
+    }
+    fn random_step(&self, rng: &mut dyn rand::RngCore) -> StepAction {
+        self.0.random_step(rng)
+    }
 }
 
 #[test]
