@@ -142,6 +142,36 @@ impl<S: Scenario> Planner<S> {
         )))
     }
 
+    /// The `llm` pipeline over the simulated model of `scenario` with `seed` and
+    /// `profile`, seeing the images of `scenes`, with the scenario's prompts; its
+    /// results are labelled `simulated model`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn sim_in(
+        seed: u64,
+        profile: SimProfile,
+        scenes: Arc<SceneIndex<S>>,
+        recorder: Recorder,
+        scenario: Arc<S>,
+        pool: Arc<ExamplePoolOf<S>>,
+        config: PipelineConfig,
+    ) -> Result<Self, PlannerError> {
+        let model: Arc<dyn ChatModel> = Arc::new(SimModel::in_scenario(
+            seed,
+            profile,
+            Arc::clone(&scenario),
+            scenes,
+        ));
+        let planner = Self::llm_in(
+            model,
+            recorder,
+            Selection::MaxLogprob,
+            scenario,
+            pool,
+            config,
+        )?;
+        Ok(planner.labelled(SIM_LABEL))
+    }
+
     /// The oracle in `scenario` with the default planner bounds.
     pub fn oracle_in(scenario: Arc<S>) -> Self {
         Planner::Oracle {

@@ -38,6 +38,15 @@
 //!   propagation reads the change the prompt describes; the next state then drifts by
 //!   one attribute with probability `drift`.
 //!
+//! **Any scenario.** The model is generic over the [`Scenario`] (the block world by
+//! default; [`SimModel::in_scenario`] for another): it reads the scenario's prompts with
+//! the scenario's texts, and everything above that names blocks is the block world's
+//! answer to a trait method of the block *what the simulated model knows*
+//! (`step-scenario`): the attributes and the values they can show (misperception,
+//! drift), what the log settles, the start the log is replayed from, the steps it can
+//! hallucinate, reading a change back. `docs/SIM.md` (*Other scenarios*) says what is
+//! generic and what the block world does on its own.
+//!
 //! An image the index does not hold is one it cannot see: it says so, and the stage
 //! fails (recorded, as any rejected answer). A prompt it does not recognise gets "I do
 //! not understand the question."
@@ -65,18 +74,12 @@ use step_llm::{
     Capabilities, ChatModel, ChatRequest, ChatResponse, Choice, LlmError, ModelId, Part, Role,
     Usage, async_trait,
 };
-use step_world::action::PlaceTarget;
-use step_world::solver::{SolveOptions, best_outcome, solve};
-use step_world::task::flat_start;
-use step_world::{
-    ArmAction, ArmMode, Arms, BlockId, BlockState, Goal, Location, Orientation, Side,
-    SpecificLocation, State, StepAction, TaskSet, TopFace, outcomes,
-};
+use step_scenario::{Blocks, Scenario};
+use step_world::TaskSet;
 
 use crate::config::{StateText, stage};
-use crate::describe::{block_lines, describe_change, read_change};
-use read::{Asked, PropagationAsk, read};
-pub use scenes::SceneIndex;
+use read::{Asked, PropagationAsk, read_in};
+pub use scenes::{SceneIndex, scene_key};
 
 /// The pseudo-endpoint of the in-process simulated model.
 pub const SIM_ENDPOINT: &str = "local:sim";
@@ -87,6 +90,10 @@ pub const CANNOT_SEE: &str =
 
 /// What it answers to a prompt of no shape it knows.
 pub const NOT_UNDERSTOOD: &str = "I do not understand the question.";
+
+/// What it answers when asked for the remaining steps and it finds none to give (its
+/// planner finds no plan, and the scenario has no step that does nothing).
+pub const NOTHING_TO_DO: &str = "I cannot find any step that brings the structure closer.";
 
 /// The simulated model's error profile. Probabilities are per event; the defaults are
 /// reasoned guesses at a capable multi-modal model (see `docs/SIM.md`), not fitted to
@@ -266,27 +273,40 @@ fn weighted(rng: &mut ChaCha8Rng, weights: &[f64]) -> usize {
     weights.iter().rposition(|w| *w > 0.0).unwrap_or(0)
 }
 
-/// The simulated model.
-pub struct SimModel {
+/// The simulated model, in a scenario (the block world unless said otherwise).
+pub struct SimModel<S: Scenario = Blocks> {
     seed: u64,
     profile: SimProfile,
-    tasks: Arc<TaskSet>,
-    scenes: Arc<SceneIndex>,
+    scenario: Arc<S>,
+    scenes: Arc<SceneIndex<S>>,
 }
 
 impl SimModel {
-    /// A simulated model with `seed` and `profile`, knowing the tasks of `tasks` and
-    /// seeing the images of `scenes`.
+    /// A simulated model of the block world with `seed` and `profile`, knowing the
+    /// tasks of `tasks` and seeing the images of `scenes`.
     pub fn new(
         seed: u64,
         profile: SimProfile,
         tasks: Arc<TaskSet>,
         scenes: Arc<SceneIndex>,
     ) -> Self {
+        Self::in_scenario(seed, profile, Arc::new(Blocks::new(tasks)), scenes)
+    }
+}
+
+impl<S: Scenario> SimModel<S> {
+    /// A simulated model of `scenario` with `seed` and `profile`, knowing the
+    /// scenario's rules, tasks and planner, and seeing the images of `scenes`.
+    pub fn in_scenario(
+        seed: u64,
+        profile: SimProfile,
+        scenario: Arc<S>,
+        scenes: Arc<SceneIndex<S>>,
+    ) -> Self {
         Self {
             seed,
             profile,
-            tasks,
+            scenario,
             scenes,
         }
     }
@@ -302,7 +322,8 @@ impl SimModel {
     }
 
     /// One sample's answer; error events go through `d`.
-    fn answer(&self, asked: &Asked<'_>, d: &mut Draw<'_>) -> String {
+    fn answer(&self, asked: &Asked<'_, S, usize>, d: &mut Draw<'_>) -> String {
+        let scn = self.scenario.as_ref();
         match asked {
             Asked::Task {
                 tasks,
@@ -310,30 +331,27 @@ impl SimModel {
                 image,
             } => self.estimate_task(tasks, history, *image, d),
             Asked::Regions { image } => match self.see(*image) {
-                Some(scene) => regions_text(scene),
+                Some(scene) => scn.scene_regions(scene),
                 None => CANNOT_SEE.to_string(),
             },
             Asked::Block { block, image } => match self.see(*image) {
                 Some(scene) => {
-                    let mut bs = *scene.block(*block);
-                    self.perceive(&mut bs, d);
-                    block_lines(&bs)
+                    let seen = self.perceive(scene.clone(), *block, d);
+                    object_lines(scn, &seen, *block)
                 }
                 None => CANNOT_SEE.to_string(),
             },
-            Asked::Format { descriptions, text } => format_state(descriptions, *text),
+            Asked::Format { descriptions, text } => format_state(scn, descriptions, *text),
             // The same per-attribute errors as the block questions, in one answer.
             Asked::Direct { image, text } => match self.see(*image) {
                 Some(scene) => {
-                    let descriptions: Vec<String> = BlockId::ALL
-                        .into_iter()
-                        .map(|b| {
-                            let mut bs = *scene.block(b);
-                            self.perceive(&mut bs, d);
-                            block_lines(&bs)
+                    let descriptions: Vec<String> = (0..scn.objects().len())
+                        .map(|i| {
+                            let seen = self.perceive(scene.clone(), i, d);
+                            object_lines(scn, &seen, i)
                         })
                         .collect();
-                    format_state(&descriptions, *text)
+                    format_state(scn, &descriptions, *text)
                 }
                 None => CANNOT_SEE.to_string(),
             },
@@ -352,45 +370,60 @@ impl SimModel {
         }
     }
 
-    fn see(&self, image: Option<&[u8]>) -> Option<&State> {
+    fn see(&self, image: Option<&[u8]>) -> Option<&S::State> {
         image.and_then(|png| self.scenes.get(png))
     }
 
-    /// Misreads each attribute with its probability.
-    fn perceive(&self, bs: &mut BlockState, d: &mut Draw<'_>) {
+    /// The rate at which `attribute` is misread: the profile's rate of that name, the
+    /// mean of the four for an attribute the profile does not name.
+    fn misread_rate(&self, attribute: &str) -> f64 {
         let pr = &self.profile;
-        if let Some(rng) = d.error(pr.location_error) {
-            bs.location = pick_other(&Location::all(), bs.location, rng);
+        match attribute {
+            "location" => pr.location_error,
+            "orientation" => pr.orientation_error,
+            "top_face" => pr.top_face_error,
+            "specific_location" => pr.specific_location_error,
+            _ => {
+                (pr.location_error
+                    + pr.orientation_error
+                    + pr.top_face_error
+                    + pr.specific_location_error)
+                    / 4.0
+            }
         }
-        if let Some(rng) = d.error(pr.orientation_error) {
-            bs.orientation = pick_other(Orientation::ALL, bs.orientation, rng);
+    }
+
+    /// Misreads each attribute of object `object` with its probability: its value
+    /// replaced by another the attribute can show.
+    fn perceive(&self, mut state: S::State, object: usize, d: &mut Draw<'_>) -> S::State {
+        let scn = self.scenario.as_ref();
+        for (k, attribute) in scn.object_attributes(object).iter().enumerate() {
+            if let Some(rng) = d.error(self.misread_rate(attribute)) {
+                state = replace_value(scn, state, object, k, attribute, rng);
+            }
         }
-        if let Some(rng) = d.error(pr.top_face_error) {
-            bs.top_face = pick_other(TopFace::ALL, bs.top_face, rng);
-        }
-        if let Some(rng) = d.error(pr.specific_location_error) {
-            bs.specific_location = pick_other(SpecificLocation::ALL, bs.specific_location, rng);
-        }
+        state
     }
 
     fn estimate_task(
         &self,
         listed: &[String],
-        history: &[StepAction],
+        history: &[S::Step],
         image: Option<&[u8]>,
         d: &mut Draw<'_>,
     ) -> String {
+        let scn = self.scenario.as_ref();
         let Some(scene) = self.see(image) else {
             return CANNOT_SEE.to_string();
         };
-        let mut seen = *scene;
-        for b in BlockId::ALL {
-            self.perceive(seen.block_mut(b), d);
+        let mut seen = scene.clone();
+        for i in 0..scn.objects().len() {
+            seen = self.perceive(seen, i, d);
         }
-        settle_by_log(&mut seen, history);
-        let known: Vec<&step_world::Task> = listed
+        let seen = scn.settle_by_history(&seen, history);
+        let known: Vec<&S::Task> = listed
             .iter()
-            .filter_map(|name| self.tasks.get(name).ok())
+            .filter_map(|name| scn.find_task(name).ok())
             .collect();
         if known.is_empty() {
             return "I do not know any of the structures listed.".to_string();
@@ -399,8 +432,8 @@ impl SimModel {
         let weights: Vec<f64> = known
             .iter()
             .map(|t| {
-                let w = (-pr.task_closeness * f64::from(t.relabeled.distance(&seen))).exp();
-                if t.relabeled.consistent(&seen) {
+                let w = (-pr.task_closeness * f64::from(scn.goal_distance(t, &seen))).exp();
+                if scn.task_consistent(t, &seen) {
                     w
                 } else {
                     w * pr.task_inconsistent
@@ -411,55 +444,77 @@ impl SimModel {
         if let Some(rng) = d.error(pr.task_blunder) {
             pick = rng.random_range(0..known.len());
         }
-        known.get(pick).map_or_else(String::new, |t| t.name.clone())
+        known
+            .get(pick)
+            .map_or_else(String::new, |t| scn.task_name(t).to_string())
     }
 
-    fn predict(&self, task: &str, history: &[StepAction], d: &mut Draw<'_>) -> String {
-        let Ok(t) = self.tasks.get(task) else {
+    fn predict(&self, task: &str, history: &[S::Step], d: &mut Draw<'_>) -> String {
+        let Ok(t) = self.scenario.find_task(task) else {
             return format!("I do not know how to build `{task}`.");
         };
-        let believed = believed_state(&t.relabeled, history);
-        self.plan_with_errors(&believed, &t.relabeled, d)
+        let believed = self.believed_state(t, history);
+        self.plan_with_errors(&believed, t, d)
     }
 
     /// The corrective re-ask: a plan from the state the prompt shows (the pipeline's
     /// own propagated state, not the truth), with the same error profile as
     /// [`Self::predict`].
-    fn correct(&self, task: &str, state: &State, d: &mut Draw<'_>) -> String {
-        let Ok(t) = self.tasks.get(task) else {
+    fn correct(&self, task: &str, state: &S::State, d: &mut Draw<'_>) -> String {
+        let Ok(t) = self.scenario.find_task(task) else {
             return format!("I do not know how to build `{task}`.");
         };
-        self.plan_with_errors(state, &t.relabeled, d)
+        self.plan_with_errors(state, t, d)
     }
 
-    /// The planner's steps from `believed` to `goal` (none if it finds no plan), with
-    /// hallucinated, skipped, swapped and overrun steps drawn from the error profile,
-    /// written one numbered step per line.
-    fn plan_with_errors(&self, believed: &State, goal: &Goal, d: &mut Draw<'_>) -> String {
-        let opts = SolveOptions {
-            max_expansions: 60_000,
-            ..SolveOptions::default()
-        };
-        let plan = solve(believed, goal, &opts)
+    /// The workstation the action log implies, replayed by the rules from the start
+    /// the workstation description implies ([`Scenario::described_start`]), each
+    /// step's open parameters resolved towards the task's goal. A step the belief
+    /// cannot execute is applied one arm at a time where it can be
+    /// ([`Scenario::single_arm_steps`]), and otherwise left out.
+    fn believed_state(&self, task: &S::Task, history: &[S::Step]) -> S::State {
+        let scn = self.scenario.as_ref();
+        let mut s = scn.described_start();
+        for step in history {
+            if let Some(next) = scn.best_outcome(task, &s, step) {
+                s = next;
+                continue;
+            }
+            for single in scn.single_arm_steps(step) {
+                if let Some(next) = scn.best_outcome(task, &s, &single) {
+                    s = next;
+                }
+            }
+        }
+        s
+    }
+
+    /// The planner's steps from `believed` to the task's goal (none if it finds no
+    /// plan), with hallucinated, skipped, swapped and overrun steps drawn from the
+    /// error profile, written one numbered step per line.
+    fn plan_with_errors(&self, believed: &S::State, task: &S::Task, d: &mut Draw<'_>) -> String {
+        let scn = self.scenario.as_ref();
+        let plan = scn
+            .solve(believed, task, &scn.sim_solve_options())
             .map(|p| p.steps)
             .unwrap_or_default();
         let pr = &self.profile;
         let mut steps = Vec::new();
         let mut i = 0;
-        while let Some(&s) = plan.get(i) {
+        while let Some(s) = plan.get(i) {
             if let Some(rng) = d.error(pr.hallucinate) {
-                steps.push(random_step(rng));
+                steps.push(scn.random_step(rng));
             }
             let skip = d.error(pr.skip).is_some();
             let swap = d.error(pr.reorder).is_some();
             match plan.get(i + 1) {
                 _ if skip => {}
-                Some(&next) if swap => {
-                    steps.push(next);
-                    steps.push(s);
+                Some(next) if swap => {
+                    steps.push(next.clone());
+                    steps.push(s.clone());
                     i += 1;
                 }
-                _ => steps.push(s),
+                _ => steps.push(s.clone()),
             }
             i += 1;
         }
@@ -467,39 +522,43 @@ impl SimModel {
             let extra = rng.random_range(1..=3);
             let mut fresh = ChaCha8Rng::seed_from_u64(rng.random());
             for _ in 0..extra {
-                steps.push(random_step(&mut fresh));
+                steps.push(scn.random_step(&mut fresh));
             }
         }
         if steps.is_empty() {
-            steps.push(StepAction::IDLE);
+            match scn.idle_step() {
+                Some(idle) => steps.push(idle),
+                None => return NOTHING_TO_DO.to_string(),
+            }
         }
         steps
             .iter()
             .enumerate()
-            .map(|(i, s)| format!("{}. {s}", i + 1))
+            .map(|(i, s)| format!("{}. {}", i + 1, scn.step_text(s)))
             .collect::<Vec<_>>()
             .join("\n")
     }
 
     /// The next state after `action` as the model works it out: the outcome towards
-    /// `goal` (the first outcome when the task is unknown), or another with probability
-    /// `rule_error`; None if the rules reject the action.
+    /// the task's goal (the first outcome when the task is unknown), or another with
+    /// probability `rule_error`; None if the rules reject the action.
     fn next_state(
         &self,
-        goal: Option<&Goal>,
-        state: &State,
-        action: &StepAction,
+        task: Option<&S::Task>,
+        state: &S::State,
+        action: &S::Step,
         d: &mut Draw<'_>,
-    ) -> Option<State> {
-        let mut options: Vec<State> = Vec::new();
-        for (_, s) in outcomes(state, action) {
-            if !options.iter().any(|o| o.blocks == s.blocks) {
+    ) -> Option<S::State> {
+        let scn = self.scenario.as_ref();
+        let mut options: Vec<S::State> = Vec::new();
+        for (_, s) in scn.outcomes(state, action) {
+            if !options.iter().any(|o| scn.same_objects(o, &s)) {
                 options.push(s);
             }
         }
-        let best = goal
-            .and_then(|g| best_outcome(g, state, action))
-            .and_then(|b| options.iter().position(|o| o.blocks == b.blocks))
+        let best = task
+            .and_then(|t| scn.best_outcome(t, state, action))
+            .and_then(|b| options.iter().position(|o| scn.same_objects(o, &b)))
             .unwrap_or(0);
         let mut pick = best;
         if options.len() > 1
@@ -508,24 +567,32 @@ impl SimModel {
             let k = rng.random_range(0..options.len() - 1);
             pick = if k >= best { k + 1 } else { k };
         }
-        options.get(pick).copied()
+        options.get(pick).cloned()
     }
 
-    /// One attribute of a moved block (of any block, if none moved) drifts, with
-    /// probability `drift`.
-    fn drift(&self, before: &State, mut next: State, d: &mut Draw<'_>) -> State {
+    /// One drifting attribute ([`Scenario::drifting_attributes`]) of a moved object (of
+    /// any object, if none moved) changes, with probability `drift`.
+    fn drift(&self, before: &S::State, mut next: S::State, d: &mut Draw<'_>) -> S::State {
+        let scn = self.scenario.as_ref();
         if let Some(rng) = d.error(self.profile.drift) {
-            let moved: Vec<BlockId> = BlockId::ALL
-                .into_iter()
-                .filter(|b| next.block(*b) != before.block(*b))
+            let all = 0..scn.objects().len();
+            let moved: Vec<usize> = all
+                .clone()
+                .filter(|i| scn.object_values(&next, *i) != scn.object_values(before, *i))
                 .collect();
             let pool = if moved.is_empty() {
-                BlockId::ALL.to_vec()
+                all.collect()
             } else {
                 moved
             };
-            if let Some(&b) = pool.get(rng.random_range(0..pool.len())) {
-                drift_block(next.block_mut(b), rng);
+            if let Some(&i) = pool.get(rng.random_range(0..pool.len())) {
+                let drifting = scn.drifting_attributes(i);
+                if !drifting.is_empty()
+                    && let Some(attribute) = drifting.get(rng.random_range(0..drifting.len()))
+                    && let Some(k) = scn.object_attributes(i).iter().position(|a| a == attribute)
+                {
+                    next = replace_value(scn, next, i, k, attribute, rng);
+                }
             }
         }
         next
@@ -536,69 +603,77 @@ impl SimModel {
         &self,
         kind: &PropagationAsk,
         task: &str,
-        history: &[StepAction],
-        state: &State,
-        actions: &[StepAction],
+        history: &[S::Step],
+        state: &S::State,
+        actions: &[S::Step],
         text: StateText,
         d: &mut Draw<'_>,
     ) -> String {
-        let goal = self.tasks.get(task).ok().map(|t| &t.relabeled);
+        let scn = self.scenario.as_ref();
+        let goal = scn.find_task(task).ok();
         let Some(action) = actions.first() else {
             return NOT_UNDERSTOOD.to_string();
         };
-        let change = |next: Option<&State>| match next {
-            Some(n) => describe_change(state, n),
-            None => format!("`{action}` cannot be executed in this state; nothing changes."),
+        let rejected = |a: &S::Step| {
+            format!(
+                "`{}` cannot be executed in this state; nothing changes.",
+                scn.step_text(a)
+            )
+        };
+        let change = |next: Option<&S::State>| match next {
+            Some(n) => scn.describe_change(state, n),
+            None => rejected(action),
         };
         match kind {
             PropagationAsk::Describe => change(self.next_state(goal, state, action, d).as_ref()),
             PropagationAsk::NextState { change: described } => {
                 let mut after = history.to_vec();
-                after.push(*action);
-                let next = read_change(state, described)
-                    .map(|s| s.with_arms(Arms::after(&after)))
+                after.push(action.clone());
+                let next = scn
+                    .read_change(state, described)
+                    .map(|s| scn.with_hidden_after(&s, &after))
                     .or_else(|| self.next_state(goal, state, action, d))
-                    .unwrap_or(*state);
-                state_answer(&self.drift(state, next, d), text)
+                    .unwrap_or_else(|| state.clone());
+                state_answer(scn, &self.drift(state, next, d), text)
             }
             PropagationAsk::Fused => {
                 let next = self.next_state(goal, state, action, d);
                 let words = change(next.as_ref());
-                let next = self.drift(state, next.unwrap_or(*state), d);
+                let next = self.drift(state, next.unwrap_or_else(|| state.clone()), d);
                 format!(
                     "Change: {words}\nNext state:\n{}",
-                    state_answer(&next, text)
+                    state_answer(scn, &next, text)
                 )
             }
             PropagationAsk::Batched => {
                 // Each step starts from the model's own previous answer, as in the chain
                 // of single propagations.
-                let mut at = *state;
+                let mut at = state.clone();
                 let mut sections = Vec::new();
                 for (j, a) in actions.iter().enumerate() {
                     let next = self.next_state(goal, &at, a, d);
                     let words = match &next {
-                        Some(n) => describe_change(&at, n),
-                        None => format!("`{a}` cannot be executed in this state; nothing changes."),
+                        Some(n) => scn.describe_change(&at, n),
+                        None => rejected(a),
                     };
-                    let next = self.drift(&at, next.unwrap_or(at), d);
+                    let next = self.drift(&at, next.unwrap_or_else(|| at.clone()), d);
                     sections.push(format!(
                         "Step {}: {words}\n{}",
                         j + 1,
-                        state_answer(&next, text)
+                        state_answer(scn, &next, text)
                     ));
                     at = next;
                 }
                 sections.join("\n")
             }
             PropagationAsk::Choice { options } => {
-                let read: Vec<Option<State>> =
-                    options.iter().map(|o| read_change(state, o)).collect();
-                let best = goal.and_then(|g| best_outcome(g, state, action));
+                let read: Vec<Option<S::State>> =
+                    options.iter().map(|o| scn.read_change(state, o)).collect();
+                let best = goal.and_then(|g| scn.best_outcome(g, state, action));
                 let right = best
                     .and_then(|b| {
                         read.iter()
-                            .position(|o| o.is_some_and(|o| o.blocks == b.blocks))
+                            .position(|o| o.as_ref().is_some_and(|o| scn.same_objects(o, &b)))
                     })
                     .unwrap_or(0);
                 let mut pick = right;
@@ -614,103 +689,78 @@ impl SimModel {
     }
 }
 
-/// What the action log settles about the perceived state: a block the log shows held is
-/// in that gripper; a block's last placement verb fixes its orientation and, for a
-/// table placement, that it is on the table.
-fn settle_by_log(seen: &mut State, history: &[StepAction]) {
-    let arms = Arms::after(history);
-    for b in BlockId::ALL {
-        let held_by = [Side::Left, Side::Right]
-            .into_iter()
-            .find(|side| arms.get(*side) == ArmMode::Holding(b));
-        if let Some(side) = held_by {
-            *seen.block_mut(b) = BlockState::held(side);
-            continue;
-        }
-        let last = history
-            .iter()
-            .rev()
-            .flat_map(|s| [s.left, s.right])
-            .find(|a| a.block() == Some(b) && !matches!(a, ArmAction::Pick(_)));
-        if let Some((_, orientation, target)) = last.and_then(ArmAction::placement) {
-            let bs = seen.block_mut(b);
-            bs.orientation = orientation;
-            if target == PlaceTarget::Table {
-                bs.location = Location::Table;
-                bs.specific_location = SpecificLocation::Na;
-            }
-        }
-    }
+/// `state` with attribute `attribute` (the `k`-th) of object `object` replaced by
+/// another value it can show, drawn from `rng`.
+fn replace_value<S: Scenario>(
+    scn: &S,
+    state: S::State,
+    object: usize,
+    k: usize,
+    attribute: &str,
+    rng: &mut ChaCha8Rng,
+) -> S::State {
+    let current = scn
+        .object_values(&state, object)
+        .get(k)
+        .cloned()
+        .unwrap_or_default();
+    let values = scn.attribute_values(object, attribute);
+    let other = pick_other(&values, &current, rng);
+    scn.with_value(&state, object, attribute, &other)
+        .unwrap_or(state)
 }
 
-/// The workstation the action log implies, replayed by the rules from the start layout
-/// the workstation description implies (every block lying on its face on the table,
-/// [`flat_start`]), each step's open parameters resolved towards `goal`. A step the
-/// belief cannot execute is applied one arm at a time where it can be, and otherwise
-/// left out.
-fn believed_state(goal: &Goal, history: &[StepAction]) -> State {
-    let mut s = flat_start();
-    for step in history {
-        if let Some(next) = best_outcome(goal, &s, step) {
-            s = next;
-            continue;
-        }
-        for single in [
-            StepAction::new(step.left, ArmAction::Idle),
-            StepAction::new(ArmAction::Idle, step.right),
-        ] {
-            if single != StepAction::IDLE
-                && let Some(next) = best_outcome(goal, &s, &single)
-            {
-                s = next;
-            }
-        }
-    }
-    s
+/// One object's attributes in the `attribute: value` lines the per-object question
+/// asks for.
+fn object_lines<S: Scenario>(scn: &S, state: &S::State, object: usize) -> String {
+    scn.object_attributes(object)
+        .iter()
+        .zip(scn.object_values(state, object))
+        .map(|(a, v)| format!("{a}: {v}"))
+        .collect::<Vec<_>>()
+        .join("\n")
 }
 
-/// The state from five block descriptions (`key: value` lines), in the form `text`; a
-/// refusal naming what is missing if a description lacks an attribute.
-fn format_state(descriptions: &[String], text: StateText) -> String {
-    if descriptions.len() < 5 {
+/// The state from the objects' descriptions (`key: value` lines), in the form `text`;
+/// a refusal naming what is missing if a description lacks an attribute.
+fn format_state<S: Scenario>(scn: &S, descriptions: &[String], text: StateText) -> String {
+    let labels = scn.objects();
+    if descriptions.len() < labels.len() {
         return format!(
-            "I cannot format the state: the prompt describes {} of the five blocks.",
-            descriptions.len()
+            "I cannot format the state: the prompt describes {} of the {} blocks.",
+            descriptions.len(),
+            count_word(labels.len())
         );
     }
-    let mut blocks = Vec::new();
-    for (i, d) in descriptions.iter().enumerate() {
-        match described_fields(d) {
-            Ok(fields) => blocks.push(fields),
+    let mut objects = Vec::new();
+    for (i, (d, label)) in descriptions.iter().zip(&labels).enumerate() {
+        let attributes = scn.object_attributes(i);
+        match described_fields(d, &attributes) {
+            Ok(values) => objects.push((i, attributes, values)),
             Err(field) => {
                 return format!(
-                    "I cannot format the state: the description of block {} does not give its {field}.",
-                    i + 1
+                    "I cannot format the state: the description of block {label} does not give its {field}."
                 );
             }
         }
     }
     match text {
         StateText::Compact => {
-            let lines: Vec<String> = blocks
+            let lines: Vec<String> = objects
                 .iter()
-                .enumerate()
-                .map(|(i, [loc, ori, top, spot])| format!("{}: {loc}; {ori}; {top}; {spot}", i + 1))
+                .map(|(i, _, values)| format!("{}: {}", scn.compact_key(*i), values.join("; ")))
                 .collect();
             format!("```\n{}\n```", lines.join("\n"))
         }
         StateText::Json => {
             let mut obj = serde_json::Map::new();
-            for (i, [loc, ori, top, spot]) in blocks.iter().enumerate() {
-                obj.insert(
-                    format!("block {}", i + 1),
-                    serde_json::json!({
-                        "location": loc,
-                        "orientation": ori,
-                        "top_face": top,
-                        "specific_location": spot,
-                    }),
-                );
+            for (i, attributes, values) in &objects {
+                let fields: serde_json::Map<String, serde_json::Value> = attributes
+                    .iter()
+                    .zip(values)
+                    .map(|(a, v)| (a.clone(), serde_json::Value::String(v.clone())))
+                    .collect();
+                obj.insert(scn.object_key(*i), serde_json::Value::Object(fields));
             }
             let json = serde_json::to_string_pretty(&obj).unwrap_or_default();
             format!("```json\n{json}\n```")
@@ -718,88 +768,48 @@ fn format_state(descriptions: &[String], text: StateText) -> String {
     }
 }
 
-/// The four attributes a block answer gives (`key: value` lines), in the order
-/// location, orientation, top_face, specific_location; the first missing key otherwise.
-fn described_fields(description: &str) -> Result<[String; 4], &'static str> {
-    let mut out: [String; 4] = Default::default();
-    for (slot, key) in
-        out.iter_mut()
-            .zip(["location", "orientation", "top_face", "specific_location"])
-    {
-        *slot = description
-            .lines()
-            .filter_map(|l| l.split_once(':'))
-            .find(|(k, _)| k.trim().eq_ignore_ascii_case(key))
-            .map(|(_, v)| v.trim().to_string())
-            .ok_or(key)?;
-    }
-    Ok(out)
+/// A small count in words, as the refusal says it ("five blocks").
+fn count_word(n: usize) -> String {
+    const WORDS: [&str; 11] = [
+        "zero", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine", "ten",
+    ];
+    WORDS
+        .get(n)
+        .map_or_else(|| n.to_string(), |w| (*w).to_string())
+}
+
+/// The values an object's answer gives (`key: value` lines) for `attributes`, in their
+/// order; the first missing key otherwise.
+fn described_fields<'a>(
+    description: &str,
+    attributes: &'a [String],
+) -> Result<Vec<String>, &'a str> {
+    attributes
+        .iter()
+        .map(|key| {
+            description
+                .lines()
+                .filter_map(|l| l.split_once(':'))
+                .find(|(k, _)| k.trim().eq_ignore_ascii_case(key))
+                .map(|(_, v)| v.trim().to_string())
+                .ok_or(key.as_str())
+        })
+        .collect()
 }
 
 /// A state as an answer in the form `text`, in a code fence.
-fn state_answer(s: &State, text: StateText) -> String {
+fn state_answer<S: Scenario>(scn: &S, s: &S::State, text: StateText) -> String {
     match text {
-        StateText::Json => format!("```json\n{}\n```", s.to_json_pretty()),
-        StateText::Compact => format!("```\n{}\n```", s.to_compact()),
+        StateText::Json => format!("```json\n{}\n```", scn.state_json(s)),
+        StateText::Compact => format!("```\n{}\n```", scn.state_compact(s)),
     }
 }
 
-fn regions_text(s: &State) -> String {
-    const REGIONS: [&str; 9] = [
-        "center left",
-        "bottom center",
-        "center right",
-        "top left",
-        "top right",
-        "center",
-        "bottom left",
-        "bottom right",
-        "top center",
-    ];
-    let mut lines = Vec::new();
-    for (b, bs) in s.iter() {
-        let r = match bs.location {
-            Location::Gripper(side) => format!("in the {side} gripper"),
-            Location::Table => REGIONS
-                .get(b.index())
-                .copied()
-                .unwrap_or("center")
-                .to_string(),
-            Location::On(_) => "center, on the structure".to_string(),
-        };
-        lines.push(format!("block {b}: {r}"));
-    }
-    lines.join("\n")
-}
-
-/// Changes one attribute of a block (the drift of a propagated state).
-fn drift_block(bs: &mut BlockState, rng: &mut ChaCha8Rng) {
-    match rng.random_range(0..3) {
-        0 => bs.orientation = pick_other(Orientation::ALL, bs.orientation, rng),
-        1 => bs.top_face = pick_other(TopFace::ALL, bs.top_face, rng),
-        _ => bs.specific_location = pick_other(SpecificLocation::ALL, bs.specific_location, rng),
-    }
-}
-
-fn pick_other<T: Copy + PartialEq>(all: &[T], current: T, rng: &mut ChaCha8Rng) -> T {
-    let others: Vec<T> = all.iter().copied().filter(|v| *v != current).collect();
+fn pick_other(all: &[String], current: &str, rng: &mut ChaCha8Rng) -> String {
+    let others: Vec<&String> = all.iter().filter(|v| *v != current).collect();
     others
         .get(rng.random_range(0..others.len().max(1)))
-        .copied()
-        .unwrap_or(current)
-}
-
-fn random_step(rng: &mut ChaCha8Rng) -> StepAction {
-    let all = ArmAction::all();
-    let a = all
-        .get(rng.random_range(0..all.len()))
-        .copied()
-        .unwrap_or(ArmAction::Idle);
-    if rng.random_bool(0.5) {
-        StepAction::new(a, ArmAction::Idle)
-    } else {
-        StepAction::new(ArmAction::Idle, a)
-    }
+        .map_or_else(|| current.to_string(), |v| (*v).clone())
 }
 
 fn malformed(stage_name: &str, rng: &mut ChaCha8Rng) -> String {
@@ -839,7 +849,7 @@ fn visible_hash(req: &ChatRequest) -> String {
                 }
                 Part::Image { png } => {
                     h.update(b"I");
-                    h.update(SceneIndex::key(png));
+                    h.update(scene_key(png));
                 }
             }
         }
@@ -849,9 +859,9 @@ fn visible_hash(req: &ChatRequest) -> String {
 }
 
 #[async_trait]
-impl ChatModel for SimModel {
+impl<S: Scenario> ChatModel for SimModel<S> {
     async fn chat(&self, req: &ChatRequest) -> Result<ChatResponse, LlmError> {
-        let asked = read(req);
+        let asked = read_in(self.scenario.as_ref(), req);
         let stage_name = asked.stage();
         let body = visible_hash(req);
         let mut request_rng = self.rng(stage_name, &body, u64::MAX);

@@ -3,29 +3,35 @@
 //! label, which never goes over the wire.
 //!
 //! The question is recognised by the instruction sentence each built-in template
-//! (`scenarios/blocks/prompts/`) opens with, and its inputs are read from the prompt's
-//! last section (`Now …`), the part that differs between hand-overs. A prompt of another
-//! shape (a user's own templates, say) is [`Asked::Unknown`]: the simulated model says it
-//! does not understand the question, as a model given an unfamiliar format might.
-
-use std::str::FromStr;
+//! (`scenarios/blocks/prompts/`, and the same sentences in a scenario's own templates
+//! such as `scenarios/blocksworld/prompts/`) opens with, and its inputs are read from
+//! the prompt's last section (`Now …`), the part that differs between hand-overs: steps
+//! with [`Scenario::parse_step`], states with [`parse_state_as`], the object asked about
+//! by its name in [`Scenario::objects`]. A prompt of another shape (a user's own
+//! templates, say) is [`Asked::Unknown`]: the simulated model says it does not
+//! understand the question, as a model given an unfamiliar format might.
+//!
+//! [`read_in`] reads a prompt of any scenario; [`read`] is the block world's, naming
+//! the block asked about by its [`BlockId`].
 
 use step_llm::{ChatRequest, Part, Role};
-use step_world::{BlockId, State, StepAction};
+use step_scenario::{Blocks, Scenario};
+use step_world::BlockId;
 
 use crate::config::{StateText, stage};
 use crate::parse::parse_state_as;
-use step_scenario::Blocks;
 
-/// What a prompt asks, with what it shows.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Asked<'a> {
+/// What a prompt of scenario `S` asks, with what it shows; `O` names the object a
+/// per-object question asks about (its index in [`Scenario::objects`] from
+/// [`read_in`], a [`BlockId`] from [`read`]).
+#[derive(Debug, Clone)]
+pub enum Asked<'a, S: Scenario = Blocks, O = BlockId> {
     /// Task estimation: the tasks listed, the actions so far, the current image.
     Task {
         /// The task names the prompt lists, in order.
         tasks: Vec<String>,
         /// `A_1 .. A_k`.
-        history: Vec<StepAction>,
+        history: Vec<S::Step>,
         /// The current image (the prompt's last).
         image: Option<&'a [u8]>,
     },
@@ -34,10 +40,10 @@ pub enum Asked<'a> {
         /// The current image.
         image: Option<&'a [u8]>,
     },
-    /// State generation (b): one block's four attributes.
+    /// State generation (b): one object's attributes.
     Block {
-        /// The block asked about.
-        block: BlockId,
+        /// The object asked about.
+        block: O,
         /// The current image.
         image: Option<&'a [u8]>,
     },
@@ -48,9 +54,10 @@ pub enum Asked<'a> {
         /// The form asked for.
         text: StateText,
     },
-    /// State generation (c): the five block descriptions as one state.
+    /// State generation (c): the objects' descriptions as one state.
     Format {
-        /// Each block's description, block 1 first (as many as the prompt gives).
+        /// Each object's description, in [`Scenario::objects`] order (as many as the
+        /// prompt gives).
         descriptions: Vec<String>,
         /// The form asked for.
         text: StateText,
@@ -60,7 +67,7 @@ pub enum Asked<'a> {
         /// The task the prompt names.
         task: String,
         /// The actions so far (the hand-over's, then those kept by earlier rollouts).
-        history: Vec<StepAction>,
+        history: Vec<S::Step>,
     },
     /// `step-verified`'s corrective re-ask **\[ext\]**: the task, the actions so far,
     /// the state they led to, and the step the rules rejected there, with the reason.
@@ -68,11 +75,11 @@ pub enum Asked<'a> {
         /// The task the prompt names.
         task: String,
         /// The actions before the state shown.
-        history: Vec<StepAction>,
-        /// The state shown, with the arms the history implies.
-        state: State,
+        history: Vec<S::Step>,
+        /// The state shown, with the hidden part the history implies.
+        state: S::State,
         /// The rejected step.
-        rejected: StepAction,
+        rejected: S::Step,
         /// Why the rules rejected it, as the prompt says.
         violation: String,
     },
@@ -83,11 +90,11 @@ pub enum Asked<'a> {
         /// The task the prompt names.
         task: String,
         /// The actions before the state shown.
-        history: Vec<StepAction>,
-        /// The state shown, with the arms the history implies.
-        state: State,
+        history: Vec<S::Step>,
+        /// The state shown, with the hidden part the history implies.
+        state: S::State,
         /// The next action (all of them, in order, for a batched query).
-        actions: Vec<StepAction>,
+        actions: Vec<S::Step>,
         /// The form a state is asked in.
         text: StateText,
     },
@@ -136,7 +143,64 @@ impl PropagationAsk {
     }
 }
 
-impl Asked<'_> {
+impl<'a, S: Scenario, O> Asked<'a, S, O> {
+    /// The same question with the object of a per-object question renamed by `f` (an
+    /// object `f` cannot name makes the question unreadable).
+    pub fn with_object<P>(self, f: impl FnOnce(O) -> Option<P>) -> Asked<'a, S, P> {
+        match self {
+            Asked::Task {
+                tasks,
+                history,
+                image,
+            } => Asked::Task {
+                tasks,
+                history,
+                image,
+            },
+            Asked::Regions { image } => Asked::Regions { image },
+            Asked::Block { block, image } => match f(block) {
+                Some(block) => Asked::Block { block, image },
+                None => Asked::Unreadable {
+                    stage: stage::BLOCK_QUESTION,
+                    why: "which block is asked about".into(),
+                },
+            },
+            Asked::Direct { image, text } => Asked::Direct { image, text },
+            Asked::Format { descriptions, text } => Asked::Format { descriptions, text },
+            Asked::Actions { task, history } => Asked::Actions { task, history },
+            Asked::Correct {
+                task,
+                history,
+                state,
+                rejected,
+                violation,
+            } => Asked::Correct {
+                task,
+                history,
+                state,
+                rejected,
+                violation,
+            },
+            Asked::Propagate {
+                kind,
+                task,
+                history,
+                state,
+                actions,
+                text,
+            } => Asked::Propagate {
+                kind,
+                task,
+                history,
+                state,
+                actions,
+                text,
+            },
+            Asked::Unreadable { stage, why } => Asked::Unreadable { stage, why },
+            Asked::Unknown => Asked::Unknown,
+        }
+    }
+
     /// The stage label of the question (the simulated model's own name for it; it seeds
     /// the random draws and picks the malformed answer).
     pub fn stage(&self) -> &'static str {
@@ -193,12 +257,15 @@ fn lines_after<'t>(section: &'t str, header: &str, stops: &[&str]) -> Vec<&'t st
 }
 
 /// Steps, one per line; `(none yet)` is no step.
-fn steps(lines: &[&str]) -> Result<Vec<StepAction>, String> {
+fn steps<S: Scenario>(scn: &S, lines: &[&str]) -> Result<Vec<S::Step>, String> {
     lines
         .iter()
         .map(|l| l.trim())
         .filter(|l| !l.is_empty() && *l != "(none yet)")
-        .map(|l| StepAction::from_str(l).map_err(|e| format!("the action `{l}`: {e}")))
+        .map(|l| {
+            scn.parse_step(l)
+                .map_err(|e| format!("the action `{l}`: {e}"))
+        })
         .collect()
 }
 
@@ -209,8 +276,13 @@ fn between<'t>(text: &'t str, open: &str, close: &str) -> Option<&'t str> {
     Some(&text[start..start + len])
 }
 
-/// Reads what `req` asks.
+/// Reads what a block-world prompt `req` asks.
 pub fn read(req: &ChatRequest) -> Asked<'_> {
+    read_in(&Blocks::without_tasks(), req).with_object(|i| BlockId::ALL.get(i).copied())
+}
+
+/// Reads what `req`, a prompt of scenario `scn`, asks.
+pub fn read_in<'r, S: Scenario>(scn: &S, req: &'r ChatRequest) -> Asked<'r, S, usize> {
     let (text, images) = first_prompt(req);
     let image = images.last().copied();
     let now = now_section(&text);
@@ -233,7 +305,7 @@ pub fn read(req: &ChatRequest) -> Asked<'_> {
         .filter_map(|l| l.trim_start_matches("- ").split_once(':'))
         .map(|(name, _)| name.trim().to_string())
         .collect();
-        return match steps(&lines_after(now, "Actions:", &["Image:", "->"])) {
+        return match steps(scn, &lines_after(now, "Actions:", &["Image:", "->"])) {
             Ok(history) => Asked::Task {
                 tasks,
                 history,
@@ -252,9 +324,14 @@ pub fn read(req: &ChatRequest) -> Asked<'_> {
         return Asked::Regions { image };
     }
     if text.contains("Describe one block of the image") {
+        let objects = scn.objects();
         let block = between(now, "Describe block ", ".")
             .or_else(|| between(&text, "Describe block ", "."))
-            .and_then(|n| BlockId::from_str(n.trim()).ok());
+            .and_then(|n| {
+                objects
+                    .iter()
+                    .position(|o| o.eq_ignore_ascii_case(n.trim()))
+            });
         return match block {
             Some(block) => Asked::Block { block, image },
             None => unreadable(stage::BLOCK_QUESTION, "which block is asked about".into()),
@@ -262,7 +339,7 @@ pub fn read(req: &ChatRequest) -> Asked<'_> {
     }
     if text.contains("Format the description of the workstation below") {
         let mut descriptions = Vec::new();
-        for n in 1..=5 {
+        for n in scn.objects() {
             let lines = lines_after(&text, &format!("Block {n}:"), &["Block "]);
             let d: Vec<&str> = lines
                 .iter()
@@ -280,13 +357,13 @@ pub fn read(req: &ChatRequest) -> Asked<'_> {
         };
     }
     if text.contains("A step of the plan for the structure breaks the rules") {
-        return read_correction(now, state_text);
+        return read_correction(scn, now, state_text);
     }
     if text.contains("list the future actions needed to complete the structure") {
         let task = between(now, "the operator is building ", ".\n").map(str::trim);
         return match (
             task,
-            steps(&lines_after(now, "Performed actions:", &["->"])),
+            steps(scn, &lines_after(now, "Performed actions:", &["->"])),
         ) {
             (Some(task), Ok(history)) => Asked::Actions {
                 task: task.to_string(),
@@ -326,11 +403,16 @@ pub fn read(req: &ChatRequest) -> Asked<'_> {
     } else {
         return Asked::Unknown;
     };
-    read_propagation(now, kind, state_text)
+    read_propagation(scn, now, kind, state_text)
 }
 
 /// The inputs of a propagation query from its `Now (task).` section.
-fn read_propagation(now: &str, kind: PropagationAsk, text: StateText) -> Asked<'static> {
+fn read_propagation<S: Scenario>(
+    scn: &S,
+    now: &str,
+    kind: PropagationAsk,
+    text: StateText,
+) -> Asked<'static, S, usize> {
     let stage_name = kind.stage();
     let fail = |why: String| Asked::Unreadable {
         stage: stage_name,
@@ -339,17 +421,15 @@ fn read_propagation(now: &str, kind: PropagationAsk, text: StateText) -> Asked<'
     let Some(task) = between(now, "Now (", ").") else {
         return fail("the task".into());
     };
-    let history = match steps(&lines_after(now, "Performed actions:", &["Current state:"])) {
+    let history = match steps(
+        scn,
+        &lines_after(now, "Performed actions:", &["Current state:"]),
+    ) {
         Ok(h) => h,
         Err(why) => return fail(why),
     };
     let state_lines = lines_after(now, "Current state:", &["Next action"]);
-    let state = match parse_state_as(
-        &Blocks::without_tasks(),
-        &state_lines.join("\n"),
-        &history,
-        text,
-    ) {
+    let state = match parse_state_as(scn, &state_lines.join("\n"), &history, text) {
         Ok(s) => s,
         Err(e) => return fail(format!("the current state: {e}")),
     };
@@ -358,14 +438,14 @@ fn read_propagation(now: &str, kind: PropagationAsk, text: StateText) -> Asked<'
             .into_iter()
             .map(|l| l.trim().split_once(". ").map_or(l, |(_, a)| a))
             .collect();
-        steps(&lines)
+        steps(scn, &lines)
     } else {
         let line: Vec<&str> = now
             .lines()
             .filter_map(|l| l.strip_prefix("Next action: "))
             .take(1)
             .collect();
-        steps(&line)
+        steps(scn, &line)
     };
     match actions {
         Ok(actions) if !actions.is_empty() => Asked::Propagate {
@@ -382,7 +462,7 @@ fn read_propagation(now: &str, kind: PropagationAsk, text: StateText) -> Asked<'
 }
 
 /// The inputs of a corrective re-ask from its `Now: …` section.
-fn read_correction(now: &str, text: StateText) -> Asked<'static> {
+fn read_correction<S: Scenario>(scn: &S, now: &str, text: StateText) -> Asked<'static, S, usize> {
     let fail = |why: String| Asked::Unreadable {
         stage: stage::ACTION_CORRECTION,
         why,
@@ -390,17 +470,15 @@ fn read_correction(now: &str, text: StateText) -> Asked<'static> {
     let Some(task) = between(now, "the operator is building ", ".\n").map(str::trim) else {
         return fail("the task".into());
     };
-    let history = match steps(&lines_after(now, "Performed actions:", &["Current state:"])) {
+    let history = match steps(
+        scn,
+        &lines_after(now, "Performed actions:", &["Current state:"]),
+    ) {
         Ok(h) => h,
         Err(why) => return fail(why),
     };
     let state_lines = lines_after(now, "Current state:", &["Rejected step:"]);
-    let state = match parse_state_as(
-        &Blocks::without_tasks(),
-        &state_lines.join("\n"),
-        &history,
-        text,
-    ) {
+    let state = match parse_state_as(scn, &state_lines.join("\n"), &history, text) {
         Ok(s) => s,
         Err(e) => return fail(format!("the current state: {e}")),
     };
@@ -409,7 +487,7 @@ fn read_correction(now: &str, text: StateText) -> Asked<'static> {
             .find_map(|l| l.strip_prefix(prefix))
             .map(str::trim)
     };
-    let rejected = match line("Rejected step: ").map(StepAction::from_str) {
+    let rejected = match line("Rejected step: ").map(|l| scn.parse_step(l)) {
         Some(Ok(a)) => a,
         Some(Err(e)) => return fail(format!("the rejected step: {e}")),
         None => return fail("the rejected step".into()),
