@@ -56,8 +56,16 @@ fn an_unsolvable_start_fails_the_check_naming_the_task() {
     assert!(e.contains("Tuning fork") && e.contains("no plan"), "{e}");
 }
 
-/// The block world with one fault: a step's text loses its right arm.
-struct LosesTheRightArm(Blocks);
+/// The block world with one fault.
+struct LosesTheRightArm(Blocks, Fault);
+
+#[derive(PartialEq)]
+enum Fault {
+    /// A step's text loses its right arm.
+    RightArm,
+    /// A change in words does not read back.
+    Changes,
+}
 
 impl Scenario for LosesTheRightArm {
     type State = State;
@@ -84,7 +92,11 @@ impl Scenario for LosesTheRightArm {
         self.0.goal_distance(t, s)
     }
     fn step_text(&self, step: &StepAction) -> String {
-        format!("Left: {} | Right: Idle", step.left)
+        if self.1 == Fault::RightArm {
+            format!("Left: {} | Right: Idle", step.left)
+        } else {
+            self.0.step_text(step)
+        }
     }
     fn parse_step(&self, text: &str) -> Result<StepAction, ScenarioError> {
         self.0.parse_step(text)
@@ -169,7 +181,9 @@ impl Scenario for LosesTheRightArm {
         self.0.compact_key(o)
     }
     fn read_change(&self, s: &State, d: &str) -> Option<State> {
-        self.0.read_change(s, d)
+        (self.1 != Fault::Changes)
+            .then(|| self.0.read_change(s, d))
+            .flatten()
     }
     fn task_consistent(&self, t: &Task, s: &State) -> bool {
         self.0.task_consistent(t, s)
@@ -185,10 +199,21 @@ impl Scenario for LosesTheRightArm {
 #[test]
 fn a_step_text_that_does_not_read_back_fails_the_check() {
     let e = check(
-        &LosesTheRightArm(blocks()),
+        &LosesTheRightArm(blocks(), Fault::RightArm),
         &flat_start(),
         &SolveOptions::default(),
     )
     .unwrap_err();
     assert!(e.contains("reads back as another step"), "{e}");
+}
+
+#[test]
+fn a_change_that_does_not_read_back_fails_the_check() {
+    let e = check(
+        &LosesTheRightArm(blocks(), Fault::Changes),
+        &flat_start(),
+        &SolveOptions::default(),
+    )
+    .unwrap_err();
+    assert!(e.contains("does not read back"), "{e}");
 }

@@ -4,6 +4,7 @@
 
 use std::sync::Arc;
 
+use rand::SeedableRng;
 use step_pddl::PddlScenario;
 use step_pddl::search::SearchOptions;
 use step_scenario::conformance::check;
@@ -116,4 +117,44 @@ fn d_t_is_blind_to_which_block_is_which() {
     assert_ne!(&relabeled, end);
     assert_eq!(w.goal_distance(tower, &relabeled), 0);
     assert!(w.goal_distance(tower, &w.start()) >= 2);
+}
+
+#[test]
+fn what_a_simulated_model_knows_of_blocksworld() {
+    let w = blocksworld();
+    let s = w.start();
+    assert_eq!(w.object_attributes(0), ["location"]);
+    assert_eq!(w.object_values(&s, 0), ["table"]);
+    assert_eq!(
+        (w.object_key(0), w.compact_key(0)),
+        ("block a".into(), "block a".into())
+    );
+    let values = w.attribute_values(0, "location");
+    for v in ["table", "gripper", "block b"] {
+        assert!(values.iter().any(|x| x == v), "{values:?}");
+    }
+    // a value the attribute cannot show is refused; one it can is set, nothing checked
+    assert_eq!(w.with_value(&s, 0, "location", "floor"), None);
+    let on_b = w.with_value(&s, 0, "location", "block b").unwrap();
+    assert_eq!(w.object_values(&on_b, 0), ["block b"]);
+    assert_eq!(w.object_values(&on_b, 1), ["table"]);
+    // the change in words reads back, a text of another form does not
+    let pick = w.parse_step("Pick up block a").unwrap();
+    let held = w.outcomes(&s, &pick).remove(0).1;
+    assert_eq!(w.read_change(&s, &w.describe_change(&s, &held)), Some(held));
+    assert_eq!(w.read_change(&s, "The blocks rearrange themselves."), None);
+    assert_eq!(w.read_change(&s, "No object changes."), Some(s.clone()));
+    // the start is consistent with every task; one arm, no step that does nothing
+    assert!(w.tasks().iter().all(|t| w.task_consistent(t, &s)));
+    assert_eq!(w.described_start(), s);
+    assert_eq!(w.idle_step(), None);
+    // random steps are Blocksworld's own, and several different ones come up
+    let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+    let texts: std::collections::BTreeSet<String> = (0..50)
+        .map(|_| w.step_text(&w.random_step(&mut rng)))
+        .collect();
+    assert!(texts.len() > 10, "{texts:?}");
+    for t in &texts {
+        assert_eq!(w.step_text(&w.parse_step(t).unwrap()), *t);
+    }
 }
