@@ -6,7 +6,7 @@
 //!   is rejected — never mapped to the nearest name.
 //! * **State**: the JSON object inside the first ```` ```json ```` (or bare ```` ``` ````)
 //!   code fence, else the text from the first `{` to its matching `}`; parsed with
-//!   [`State::from_json`] (blocks 1..5, the attribute values of SPEC §2.1, all four
+//!   [`step_world::State::from_json`] (blocks 1..5, the attribute values of SPEC §2.1, all four
 //!   attributes of all five blocks). The arms' modes come from the action history.
 //! * **Actions**: one step per non-empty line, `Left: <action> | Right: <action>` or
 //!   `<left, right>`. A line may start with a list marker — `1.`, `1)`, `-`, `*` or
@@ -14,7 +14,7 @@
 //!   be a step: a line that is not is an error naming it (no line is silently dropped).
 //! * **Compact state** **\[ext\]** ([`StateText::Compact`]): the lines that start with
 //!   `N:` or `block N:` (inside a code fence, or anywhere), parsed with
-//!   [`State::from_compact`]; other lines (a lead-in sentence) are ignored, as the text
+//!   [`step_world::State::from_compact`]; other lines (a lead-in sentence) are ignored, as the text
 //!   around a JSON object is.
 //! * **Fused propagation** **\[ext\]**: `Change: <description>` then `Next state:` then
 //!   the state in the requested form.

@@ -4,7 +4,7 @@
 //! A query draws `n` samples and the runner keeps one of them, which is known only once
 //! all have finished. A step is therefore announced only when **every** one of the `n`
 //! samples has completed that line and all of them parse it, and the steps before it,
-//! to the same [`StepAction`]s: whichever sample is then kept, its action list starts
+//! to the same [`StepAction`](step_world::StepAction)s: whichever sample is then kept, its action list starts
 //! with the announced steps, so work started on them (propagation) is work the
 //! unstreamed pipeline would also do. Lines are read with
 //! [`crate::parse::parse_action_line`], the parser of the final answer. A line that does

@@ -493,13 +493,13 @@ impl Scenario for PddlWorld {
             args: Vec::new(),
         };
         let mut arms: Vec<step_pddl::view::ArmStep> = (0..view.arms.len()).map(idle).collect();
-        if let Some((arm, e, args)) = entries.get(rng.random_range(0..entries.len().max(1))) {
-            if let Some(a) = arms.get_mut(*arm) {
-                *a = step_pddl::view::ArmStep {
-                    action: *e,
-                    args: args.clone(),
-                };
-            }
+        if let Some((arm, e, args)) = entries.get(rng.random_range(0..entries.len().max(1)))
+            && let Some(a) = arms.get_mut(*arm)
+        {
+            *a = step_pddl::view::ArmStep {
+                action: *e,
+                args: args.clone(),
+            };
         }
         Step { arms }
     }
