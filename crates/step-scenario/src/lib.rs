@@ -15,7 +15,11 @@
 //! * **rules**: [`Scenario::outcomes`] (every next state of a step, with the assistance
 //!   parameters that lead to it), [`Scenario::explain`] (why a step cannot be done);
 //! * the **symbolic planner** for the oracle and `hybrid`;
-//! * the **prompt templates** and the renderer's name.
+//! * the **prompt templates** and the renderer's name;
+//! * **what the simulated model knows** (`sim` in step-planner): each object's
+//!   attributes and the values they can show, reading a change in words back, `Tp`, the
+//!   start the workstation description implies, random and idle steps (the last block
+//!   of the trait).
 //!
 //! The planner works through this trait only. [`Blocks`] is the block world of the
 //! paper, `step-world` behind the trait at its native speed; a scenario written as
