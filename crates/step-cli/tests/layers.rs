@@ -3,7 +3,8 @@
 //! `step-io` (the one way a file is read) is the lowest layer and depends on nothing of
 //! the workspace. `step-pddl` sits at the world layer beside `step-world` and depends on
 //! no workspace crate but `step-io` (its cross-check uses `step-world` and `step-sim` as
-//! dev-dependencies only).
+//! dev-dependencies only); `step-sim` draws and simulates its scenarios, so it and every
+//! layer above may use it.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -14,17 +15,18 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("step-io", &[]),
     ("step-world", &["step-io"]),
     ("step-pddl", &["step-io"]),
-    ("step-sim", &["step-io", "step-world"]),
+    ("step-sim", &["step-io", "step-world", "step-pddl"]),
     ("step-llm", &["step-io"]),
     (
         "step-planner",
-        &["step-io", "step-world", "step-sim", "step-llm"],
+        &["step-io", "step-world", "step-pddl", "step-sim", "step-llm"],
     ),
     (
         "step-eval",
         &[
             "step-io",
             "step-world",
+            "step-pddl",
             "step-sim",
             "step-llm",
             "step-planner",
@@ -35,6 +37,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
         &[
             "step-io",
             "step-world",
+            "step-pddl",
             "step-sim",
             "step-llm",
             "step-planner",
@@ -46,6 +49,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
         &[
             "step-io",
             "step-world",
+            "step-pddl",
             "step-sim",
             "step-llm",
             "step-planner",

@@ -6,6 +6,8 @@
 //! * [`geometry`] — block poses under the abstract state: geometric → abstract (exact) and
 //!   canonical layouts for any abstract state;
 //! * [`render`] — a software rasterizer drawing the camera's view as PNG;
+//! * [`stacks`] — a generic renderer of labelled stacks on a table for PDDL stacking
+//!   scenarios, and the choice of a scenario's renderer by name;
 //! * [`operators`] — 19 simulated teleoperators with documented styles and real errors;
 //! * [`dataset`] — generate, load, check and summarise datasets (`docs/DATASET.md`);
 //! * [`outdir`] — output directories and files built aside and renamed into place, so an
@@ -15,3 +17,4 @@ pub mod geometry;
 pub mod operators;
 pub mod outdir;
 pub mod render;
+pub mod stacks;

@@ -44,7 +44,7 @@ use crate::geometry::{GeometryError, Layout, Pose, TABLE, arm_base, canonical_la
 /// The embedded label font (DejaVu Sans Bold, Bitstream Vera licence: `assets/`).
 static FONT_BYTES: &[u8] = include_bytes!("../assets/DejaVuSans-Bold.ttf");
 
-fn font() -> Result<&'static FontRef<'static>, RenderError> {
+pub(crate) fn font() -> Result<&'static FontRef<'static>, RenderError> {
     static FONT: OnceLock<Option<FontRef<'static>>> = OnceLock::new();
     FONT.get_or_init(|| FontRef::try_from_slice(FONT_BYTES).ok())
         .as_ref()
@@ -393,7 +393,7 @@ fn shade(color: [u8; 3], n: V3) -> Color {
     Color::from_rgba8(c(color[0]), c(color[1]), c(color[2]), 255)
 }
 
-fn paint(color: Color) -> Paint<'static> {
+pub(crate) fn paint(color: Color) -> Paint<'static> {
     let mut p = Paint::default();
     p.set_color(color);
     p.anti_alias = true;
@@ -467,12 +467,12 @@ fn glyph_contours(ch: char) -> Result<Vec<Vec<[f32; 2]>>, RenderError> {
 }
 
 /// A text string's glyph contours laid out along x (font units), and its bounding box.
-struct Text {
+pub(crate) struct Text {
     contours: Vec<Vec<[f32; 2]>>,
-    bbox: [f32; 4],
+    pub(crate) bbox: [f32; 4],
 }
 
-fn layout_text(s: &str) -> Result<Text, RenderError> {
+pub(crate) fn layout_text(s: &str) -> Result<Text, RenderError> {
     let f = font()?;
     let mut x = 0.0;
     let mut contours = Vec::new();
@@ -520,7 +520,7 @@ fn digits() -> Result<&'static [Text], RenderError> {
 }
 
 /// Fill text whose font-unit points are mapped to pixels by `map`.
-fn fill_text(
+pub(crate) fn fill_text(
     pixmap: &mut Pixmap,
     text: &Text,
     color: Color,
@@ -891,7 +891,7 @@ fn scene(layout: &Layout, arms: Arms) -> Vec<Prism> {
     out
 }
 
-fn check_size(opts: &RenderOptions) -> Result<(), RenderError> {
+pub(crate) fn check_size(opts: &RenderOptions) -> Result<(), RenderError> {
     let ok = |v: u32| (16..=8192).contains(&v);
     if ok(opts.width) && ok(opts.height) {
         Ok(())
