@@ -9,10 +9,13 @@
 //! * [`stacks`] — a generic renderer of labelled stacks on a table for PDDL stacking
 //!   scenarios, and the choice of a scenario's renderer by name;
 //! * [`operators`] — 19 simulated teleoperators with documented styles and real errors;
+//! * [`generic_operators`] — the same operators for any PDDL scenario, planning with the
+//!   generic engine, with the error styles that are generic;
 //! * [`dataset`] — generate, load, check and summarise datasets (`docs/DATASET.md`);
 //! * [`outdir`] — output directories and files built aside and renamed into place, so an
 //!   interrupted command leaves nothing in the way of the next.
 pub mod dataset;
+pub mod generic_operators;
 pub mod geometry;
 pub mod operators;
 pub mod outdir;

@@ -1,0 +1,6 @@
+(define (problem flat)
+  (:domain two-hands)
+  (:objects a b c d - block left right - hand)
+  (:init (ontable a) (ontable b) (ontable c) (ontable d)
+         (clear a) (clear b) (clear c) (clear d) (empty left) (empty right))
+  (:goal (and (on a b) (on c d))))
