@@ -32,6 +32,7 @@ use crate::operators::OperatorStyle;
 mod check;
 mod format;
 mod generate;
+pub mod pddl;
 mod stats;
 
 pub use check::{CheckReport, Problem, check};
@@ -233,6 +234,29 @@ pub struct DatasetMeta {
     /// Size of every image; absent when there are no images.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub image_size: Option<ImageSize>,
+    /// The scenario the dataset is of (`blocksworld`); absent means the block world
+    /// ([`BLOCKS_SCENARIO`]), so datasets written before scenarios load unchanged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scenario: Option<String>,
+}
+
+/// The scenario of a dataset whose `dataset.json` names none: the block world.
+pub const BLOCKS_SCENARIO: &str = "blocks";
+
+impl DatasetMeta {
+    /// The scenario's name ([`BLOCKS_SCENARIO`] when `dataset.json` names none).
+    pub fn scenario_name(&self) -> &str {
+        self.scenario.as_deref().unwrap_or(BLOCKS_SCENARIO)
+    }
+}
+
+/// The scenario a dataset directory is of, from its `dataset.json` (`scenario`, absent:
+/// [`BLOCKS_SCENARIO`]), read before anything else so a command can load the scenario
+/// that checks the rest.
+pub fn scenario_of(dir: &Path) -> Result<String, DatasetError> {
+    format::dataset_dir(dir)?;
+    let text = format::read_text(dir, META_FILE, step_io::Kind::DatasetMeta)?;
+    format::meta_scenario(&text).map_err(|e| e.in_dir(dir))
 }
 
 /// One recorded instance: a task built by an operator from a start layout.

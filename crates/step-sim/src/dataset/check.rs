@@ -64,7 +64,7 @@ impl CheckReport {
     }
 }
 
-fn problem(
+pub(crate) fn problem(
     instance: &str,
     step: Option<usize>,
     field: impl Into<String>,
@@ -133,7 +133,8 @@ pub fn check_with_tasks(dir: &Path, tasks: &TaskSet) -> Result<CheckReport, Data
         }
     }
     if let Some(meta) = &meta {
-        check_meta(meta, &instances, unreadable, &mut report);
+        let lines: Vec<LineSummary<'_>> = instances.iter().map(LineSummary::of).collect();
+        check_meta(meta, &lines, unreadable, &mut report);
     }
     let image_size = meta.as_ref().and_then(|m| m.image_size);
     let per_instance: Vec<(usize, usize, Vec<Problem>)> = instances
@@ -150,23 +151,45 @@ pub fn check_with_tasks(dir: &Path, tasks: &TaskSet) -> Result<CheckReport, Data
 
 /// Cross-checks with `dataset.json`. Counts that depend on the content of lines that could
 /// not be read (`unreadable`) are not compared: the line's own problem says enough.
-fn check_meta(
+/// What [`check_meta`] needs of a readable line, whatever the scenario.
+pub(crate) struct LineSummary<'a> {
+    pub id: &'a str,
+    pub operator: &'a str,
+    pub task: &'a str,
+    pub steps: usize,
+    pub images: usize,
+}
+
+impl<'a> LineSummary<'a> {
+    fn of(i: &'a Instance) -> Self {
+        LineSummary {
+            id: &i.id,
+            operator: &i.operator,
+            task: &i.task,
+            steps: i.len(),
+            images: i.images.len(),
+        }
+    }
+}
+
+/// Unique ids, listed operators, and the counts `dataset.json` records.
+pub(crate) fn check_meta(
     meta: &DatasetMeta,
-    instances: &[Instance],
+    instances: &[LineSummary<'_>],
     unreadable: usize,
     report: &mut CheckReport,
 ) {
     let mut ids = BTreeSet::new();
     let listed: BTreeSet<&str> = meta.operators.iter().map(|o| o.id.as_str()).collect();
     for i in instances {
-        if !ids.insert(i.id.as_str()) {
+        if !ids.insert(i.id) {
             report
                 .problems
-                .push(problem(&i.id, None, "id", "the id appears twice"));
+                .push(problem(i.id, None, "id", "the id appears twice"));
         }
-        if !listed.contains(i.operator.as_str()) {
+        if !listed.contains(i.operator) {
             report.problems.push(problem(
-                &i.id,
+                i.id,
                 None,
                 "operator",
                 format!(
@@ -177,8 +200,8 @@ fn check_meta(
         }
     }
     if let Some(c) = &meta.counts {
-        let steps: usize = instances.iter().map(Instance::len).sum();
-        let images: usize = instances.iter().map(|i| i.images.len()).sum();
+        let steps: usize = instances.iter().map(|i| i.steps).sum();
+        let images: usize = instances.iter().map(|i| i.images).sum();
         for (field, recorded, actual, needs_all) in [
             ("counts.instances", c.instances, report.instances, false),
             ("counts.operators", c.operators, meta.operators.len(), false),
@@ -360,7 +383,7 @@ fn describe(b: &step_world::BlockState) -> String {
 
 /// Read the PNG through `step_io` (a regular file inside the dataset, within the image
 /// caps) and decode it whole; check its size when one is recorded.
-fn check_png(dir: &Path, path: &Path, size: Option<ImageSize>) -> Result<(), String> {
+pub(crate) fn check_png(dir: &Path, path: &Path, size: Option<ImageSize>) -> Result<(), String> {
     let png = step_io::read_png(path, Some(dir)).map_err(|e| e.reason.to_string())?;
     let (w, h) = (png.width, png.height);
     if let Some(s) = size

@@ -106,7 +106,7 @@ pub(crate) fn read_meta(dir: &Path, tasks: &TaskSet) -> Result<DatasetMeta, Data
 }
 
 /// The fields of `dataset.json`.
-const META_FIELDS: [&str; 7] = [
+const META_FIELDS: [&str; 8] = [
     "format",
     "generator",
     "counts",
@@ -114,7 +114,25 @@ const META_FIELDS: [&str; 7] = [
     "operators",
     "example_pool",
     "image_size",
+    "scenario",
 ];
+
+/// The `scenario` field of a `dataset.json` text ([`super::BLOCKS_SCENARIO`] when absent).
+pub(crate) fn meta_scenario(text: &str) -> Result<String, DatasetError> {
+    let value: Value = serde_json::from_str(text).map_err(|e| DatasetError::Field {
+        file: META_FILE.into(),
+        line: e.line(),
+        field: "-".into(),
+        message: e.to_string(),
+    })?;
+    let obj = value.as_object().ok_or_else(|| DatasetError::Field {
+        file: META_FILE.into(),
+        line: 1,
+        field: "-".into(),
+        message: "dataset.json must be a JSON object".into(),
+    })?;
+    Ok(meta_field::<String>(obj, "scenario")?.unwrap_or_else(|| super::BLOCKS_SCENARIO.into()))
+}
 
 /// One top-level field of `dataset.json`, typed; `None` when absent or null.
 fn meta_field<T: serde::de::DeserializeOwned>(
@@ -137,6 +155,18 @@ fn meta_field<T: serde::de::DeserializeOwned>(
 /// Parse and validate `dataset.json` field by field, so a bad value names its field. Task
 /// names are matched ignoring case and spacing and stored as the task set spells them.
 pub(crate) fn parse_meta(text: &str, tasks: &TaskSet) -> Result<DatasetMeta, DatasetError> {
+    parse_meta_of(text, super::BLOCKS_SCENARIO, &|name| {
+        known_task(tasks, name)
+    })
+}
+
+/// [`parse_meta`] for any scenario: `scenario` is the one the dataset must be of, `task`
+/// resolves a task name to its spelling in the scenario's task file.
+pub(crate) fn parse_meta_of(
+    text: &str,
+    scenario: &str,
+    task: &dyn Fn(&str) -> Result<String, String>,
+) -> Result<DatasetMeta, DatasetError> {
     let err = |line: usize, field: &str, message: String| DatasetError::Field {
         file: META_FILE.into(),
         line,
@@ -168,10 +198,22 @@ pub(crate) fn parse_meta(text: &str, tasks: &TaskSet) -> Result<DatasetMeta, Dat
         operators: meta_field(obj, "operators")?.ok_or_else(|| required("operators"))?,
         example_pool: meta_field(obj, "example_pool")?.ok_or_else(|| required("example_pool"))?,
         image_size: meta_field(obj, "image_size")?,
+        scenario: meta_field(obj, "scenario")?,
     };
     let mut meta = meta;
+    if meta.scenario_name() != scenario {
+        return Err(err(
+            1,
+            "scenario",
+            format!(
+                "the dataset is of scenario `{}`, not `{scenario}` (read it with `--scenario {}`)",
+                meta.scenario_name(),
+                meta.scenario_name()
+            ),
+        ));
+    }
     for (i, t) in meta.tasks.iter_mut().enumerate() {
-        t.name = known_task(tasks, &t.name).map_err(|m| err(1, &format!("tasks[{i}].name"), m))?;
+        t.name = task(&t.name).map_err(|m| err(1, &format!("tasks[{i}].name"), m))?;
     }
     let mut ids = BTreeSet::new();
     for (i, o) in meta.operators.iter().enumerate() {

@@ -67,7 +67,7 @@ impl Default for GenerateConfig {
 }
 
 impl GenerateConfig {
-    fn validate(&self) -> Result<(), DatasetError> {
+    pub(crate) fn validate(&self) -> Result<(), DatasetError> {
         let bad = |field: &str, message: String| {
             Err(DatasetError::Config {
                 field: field.into(),
@@ -392,6 +392,7 @@ pub fn generate(
             width: config.width,
             height: config.height,
         }),
+        scenario: None,
     };
     let meta_path = dir.join(META_FILE);
     let mut text =

@@ -1,0 +1,921 @@
+//! Datasets of a PDDL scenario: generated, loaded and checked with the generic engine.
+//!
+//! The directory layout is the block world's (`dataset.json`, `instances.jsonl`,
+//! `images/<id>/<k>.png`, `docs/DATASET.md`); `dataset.json` names the scenario
+//! (`"scenario": "blocksworld"`), and a line of `instances.jsonl` is in the scenario's
+//! own words:
+//!
+//! * `actions`: the view's step texts (`Pick up block a`, or `Left: … | Right: …`);
+//! * `params`: per step, per arm, the ground action the arm took as the domain writes it
+//!   (`(pick-up a)`), `null` for an idle arm — the assistance parameters. Optional: a
+//!   line without them is checked by asking whether *some* binding gives the next state;
+//! * `states`: `S_0..S_n` in the view's JSON form with its hidden keys too (the full
+//!   state; the model is shown the visible keys only);
+//! * `possible_tasks`: absent — the scenario format has no `Tp` rule yet (no notion of a
+//!   neutral object), so `Tp` is not recorded;
+//! * `images`: `I_0..I_n`, drawn by the scenario's renderer ([`crate::stacks`]).
+//!
+//! [`generate`] records the instances with the [`crate::generic_operators`] (instance
+//! `i` builds task `i mod tasks`, operator `i mod operators`, the block world's seeding:
+//! [`super::instance_seed`]), in parallel, written in index order: same seed, same bytes.
+//! [`check`] replays every step with the engine ([`StateView::apply`]), compares each next
+//! state with the recorded one, checks the last against the task's goal up to relabeling
+//! (`d_T = 0`), decodes every image, and checks the counts.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressDrawTarget};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+use serde_json::{Map, Value};
+use step_pddl::{ActionId, State, StateView, Step, ViewGoal, ViewState, World, tokens};
+
+use super::check::{LineSummary, check_meta, check_png, problem};
+use super::format::{dataset_dir, line_id, lines, parse_meta_of, read_text};
+use super::generate::{DatasetSummary, GenerateConfig, MAX_ATTEMPTS, instance_id, instance_seed};
+use super::{
+    CheckReport, Counts, DatasetError, DatasetMeta, Distribution, EXAMPLE_POOL_RULE, ExamplePool,
+    FORMAT, GeneratorInfo, INSTANCES_FILE, ImageSize, META_FILE, OperatorInfo, Problem, Stats,
+    TaskCount,
+};
+use crate::generic_operators::scrambled_start;
+use crate::operators::{Operator, operators};
+use crate::outdir::Staged;
+use crate::render::RenderOptions;
+use crate::stacks::{Renderer, ViewBoxes};
+
+/// A task of a PDDL scenario: its name and its goal under every relabeling.
+#[derive(Debug, Clone)]
+pub struct PddlTask {
+    /// The name (task-file spelling).
+    pub name: String,
+    /// The goal.
+    pub goal: ViewGoal,
+}
+
+/// What a dataset of a PDDL scenario needs of the scenario.
+#[derive(Debug, Clone)]
+pub struct PddlScenario {
+    /// The scenario's name, recorded in `dataset.json`.
+    pub name: String,
+    /// The grounded domain and problem.
+    pub world: World,
+    /// The state view.
+    pub view: StateView,
+    /// The tasks, in task-file order.
+    pub tasks: Vec<PddlTask>,
+    /// The renderer of its images.
+    pub renderer: Renderer,
+}
+
+impl PddlScenario {
+    /// The boxes and arms the renderer reads (empty for a renderer that needs none).
+    pub fn boxes(&self) -> Result<ViewBoxes, crate::stacks::StacksError> {
+        match &self.renderer {
+            Renderer::Stacks(spec) => ViewBoxes::of_view(&self.view, &spec.class),
+            Renderer::Blocks => Ok(ViewBoxes::default()),
+        }
+    }
+
+    /// The task called `name`, ignoring case and spacing.
+    pub fn task(&self, name: &str) -> Result<&PddlTask, String> {
+        let want = tokens(name);
+        self.tasks
+            .iter()
+            .find(|t| tokens(&t.name) == want)
+            .ok_or_else(|| {
+                format!(
+                    "unknown task `{name}` (the tasks of {}: {})",
+                    self.name,
+                    self.tasks
+                        .iter()
+                        .map(|t| t.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            })
+    }
+}
+
+/// One recorded instance of a PDDL scenario.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PddlInstance {
+    /// Line of `instances.jsonl` (one-based).
+    pub line: usize,
+    /// Unique identifier.
+    pub id: String,
+    /// Who recorded it.
+    pub operator: String,
+    /// The task (task-file spelling).
+    pub task: String,
+    /// Arm actions made only because of an operator error, if known.
+    pub operator_errors: Option<u32>,
+    /// `A_1..A_n` as texts.
+    pub actions: Vec<String>,
+    /// `A_1..A_n` read by the view.
+    pub steps: Vec<Step>,
+    /// The ground action of each arm of each step (`None`: idle); empty when the line
+    /// has no `params`.
+    pub params: Vec<Vec<Option<ActionId>>>,
+    /// `S_0..S_n` (visible and hidden values).
+    pub states: Vec<ViewState>,
+    /// `I_0..I_n`, relative to the dataset directory; empty without images.
+    pub images: Vec<String>,
+}
+
+/// A loaded dataset of a PDDL scenario.
+#[derive(Debug, Clone)]
+pub struct PddlDataset {
+    /// The directory.
+    pub dir: PathBuf,
+    /// `dataset.json`.
+    pub meta: DatasetMeta,
+    /// The instances in file order.
+    pub instances: Vec<PddlInstance>,
+}
+
+#[derive(Serialize)]
+struct InstanceOut<'a> {
+    id: &'a str,
+    operator: &'a str,
+    task: &'a str,
+    operator_errors: Option<u32>,
+    actions: &'a [String],
+    params: Vec<Vec<Option<String>>>,
+    states: Vec<Value>,
+    images: &'a [String],
+}
+
+fn instance_out<'a>(scn: &PddlScenario, i: &'a PddlInstance) -> InstanceOut<'a> {
+    InstanceOut {
+        id: &i.id,
+        operator: &i.operator,
+        task: &i.task,
+        operator_errors: i.operator_errors,
+        actions: &i.actions,
+        params: i
+            .params
+            .iter()
+            .map(|p| {
+                p.iter()
+                    .map(|a| a.map(|a| scn.world.action_text(a)))
+                    .collect()
+            })
+            .collect(),
+        states: i.states.iter().map(|s| scn.view.to_json(s, true)).collect(),
+        images: &i.images,
+    }
+}
+
+/// Build instance `index`: record it, render and write its images.
+fn build_instance(
+    scn: &PddlScenario,
+    config: &GenerateConfig,
+    ops: &[Operator],
+    boxes: &ViewBoxes,
+    out: &Path,
+    index: usize,
+) -> Result<PddlInstance, DatasetError> {
+    let task = scn
+        .tasks
+        .get(index % scn.tasks.len().max(1))
+        .ok_or_else(|| DatasetError::Config {
+            field: "tasks".into(),
+            message: format!("the scenario {} has no tasks", scn.name),
+        })?;
+    let op = ops
+        .get(index % ops.len().max(1))
+        .ok_or_else(|| DatasetError::Config {
+            field: "operators".into(),
+            message: "no operators".into(),
+        })?;
+    let gen_err = |message: String| DatasetError::Generate {
+        index,
+        task: task.name.clone(),
+        operator: op.id.clone(),
+        message,
+    };
+    let mut last = String::new();
+    let mut found = None;
+    for attempt in 0..MAX_ATTEMPTS {
+        let mut rng = ChaCha8Rng::seed_from_u64(instance_seed(config.seed, index, attempt));
+        let start = scrambled_start(&scn.world, &scn.view, &mut rng);
+        match op.perform_pddl(&scn.world, &scn.view, &task.goal, &start, &mut rng) {
+            Ok(ep) => {
+                found = Some(ep);
+                break;
+            }
+            Err(e) => last = e.to_string(),
+        }
+    }
+    let ep =
+        found.ok_or_else(|| gen_err(format!("{MAX_ATTEMPTS} attempts failed; last: {last}")))?;
+    let mut raw: Vec<&State> = vec![&ep.start];
+    raw.extend(ep.steps.iter().map(|s| &s.state));
+    let states = raw
+        .iter()
+        .enumerate()
+        .map(|(k, s)| {
+            scn.view
+                .of_state(&scn.world, s)
+                .map_err(|e| gen_err(format!("S_{k} has no view: {e}")))
+        })
+        .collect::<Result<Vec<ViewState>, DatasetError>>()?;
+    let id = instance_id(index);
+    let mut images = Vec::new();
+    if config.images {
+        let dir = out.join("images").join(&id);
+        std::fs::create_dir_all(&dir).map_err(|e| DatasetError::io(&dir, e))?;
+        let opts = RenderOptions {
+            width: config.width,
+            height: config.height,
+        };
+        let mut previous: Option<(Value, Vec<u8>)> = None;
+        for (k, s) in states.iter().enumerate() {
+            let json = scn.view.to_json(s, false);
+            // An idle step changes nothing the renderer reads: reuse the bytes.
+            let bytes = match &previous {
+                Some((j, b)) if *j == json => b.clone(),
+                _ => scn
+                    .renderer
+                    .render_png(&json, boxes, &opts)
+                    .map_err(|e| gen_err(format!("rendering S_{k}: {e}")))?,
+            };
+            let rel = format!("images/{id}/{k}.png");
+            let path = out.join(&rel);
+            std::fs::write(&path, &bytes).map_err(|e| DatasetError::io(&path, e))?;
+            images.push(rel);
+            previous = Some((json, bytes));
+        }
+    }
+    Ok(PddlInstance {
+        line: index + 1,
+        id,
+        operator: op.id.clone(),
+        task: task.name.clone(),
+        operator_errors: Some(ep.operator_errors),
+        actions: ep
+            .steps
+            .iter()
+            .map(|s| scn.view.step_text(&s.step))
+            .collect(),
+        steps: ep.steps.iter().map(|s| s.step.clone()).collect(),
+        params: ep.steps.iter().map(|s| s.actions.clone()).collect(),
+        states,
+        images,
+    })
+}
+
+/// A previous dataset (or nothing) at `out` may be replaced; anything else is the user's.
+fn is_dataset(out: &Path) -> Result<(), String> {
+    if out.join(META_FILE).is_file() {
+        Ok(())
+    } else {
+        Err(format!("not empty and not a dataset (no {META_FILE})"))
+    }
+}
+
+/// Generate a dataset of `scn` into `out`, as [`super::generate`] does for the block
+/// world: built aside and renamed into place, same config and scenario, same bytes.
+pub fn generate(
+    scn: &PddlScenario,
+    config: &GenerateConfig,
+    out: &Path,
+    progress: bool,
+) -> Result<DatasetSummary, DatasetError> {
+    let started = Instant::now();
+    config.validate()?;
+    if scn.tasks.is_empty() {
+        return Err(DatasetError::Config {
+            field: "tasks".into(),
+            message: format!("the scenario {} has no tasks", scn.name),
+        });
+    }
+    let boxes = scn.boxes().map_err(|e| DatasetError::Config {
+        field: "renderer".into(),
+        message: e.to_string(),
+    })?;
+    let staged = Staged::begin(out, is_dataset)?;
+    let dir = staged.path().to_path_buf();
+    let ops = operators(config.operators);
+    let target = if progress && std::io::stderr().is_terminal() {
+        ProgressDrawTarget::stderr()
+    } else {
+        ProgressDrawTarget::hidden()
+    };
+    let bar = ProgressBar::with_draw_target(Some(config.instances as u64), target);
+    let built: Result<Vec<PddlInstance>, DatasetError> = (0..config.instances)
+        .into_par_iter()
+        .map(|i| {
+            let r = build_instance(scn, config, &ops, &boxes, &dir, i);
+            bar.inc(1);
+            r
+        })
+        .collect();
+    bar.finish_and_clear();
+    let instances = built?;
+
+    let path = dir.join(INSTANCES_FILE);
+    let file = std::fs::File::create(&path).map_err(|e| DatasetError::io(&path, e))?;
+    let mut w = std::io::BufWriter::new(file);
+    for inst in &instances {
+        let line = serde_json::to_string(&instance_out(scn, inst))
+            .map_err(|e| DatasetError::io(&path, e))?;
+        writeln!(w, "{line}").map_err(|e| DatasetError::io(&path, e))?;
+    }
+    w.flush().map_err(|e| DatasetError::io(&path, e))?;
+    drop(w);
+
+    let per_task: Vec<(String, usize)> = scn
+        .tasks
+        .iter()
+        .map(|t| {
+            (
+                t.name.clone(),
+                instances.iter().filter(|i| i.task == t.name).count(),
+            )
+        })
+        .collect();
+    let steps: usize = instances.iter().map(|i| i.actions.len()).sum();
+    let images: usize = instances.iter().map(|i| i.images.len()).sum();
+    let meta = DatasetMeta {
+        format: FORMAT.into(),
+        generator: Some(GeneratorInfo {
+            name: env!("CARGO_PKG_NAME").into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            seed: config.seed,
+        }),
+        counts: Some(Counts {
+            instances: instances.len(),
+            operators: ops.len(),
+            steps,
+            images,
+        }),
+        tasks: per_task
+            .iter()
+            .map(|(name, n)| TaskCount {
+                name: name.clone(),
+                instances: *n,
+            })
+            .collect(),
+        operators: ops
+            .iter()
+            .map(|o| OperatorInfo {
+                id: o.id.clone(),
+                description: Some(o.style.describe()),
+                style: Some(o.style),
+            })
+            .collect(),
+        example_pool: ExamplePool {
+            rule: EXAMPLE_POOL_RULE
+                .replace("`example_operators`", &config.example_operators.to_string()),
+            operators: ops
+                .iter()
+                .take(config.example_operators)
+                .map(|o| o.id.clone())
+                .collect(),
+        },
+        image_size: config.images.then_some(ImageSize {
+            width: config.width,
+            height: config.height,
+        }),
+        scenario: Some(scn.name.clone()),
+    };
+    let meta_path = dir.join(META_FILE);
+    let mut text =
+        serde_json::to_string_pretty(&meta).map_err(|e| DatasetError::io(&meta_path, e))?;
+    text.push('\n');
+    std::fs::write(&meta_path, text).map_err(|e| DatasetError::io(&meta_path, e))?;
+    staged.commit()?;
+    Ok(DatasetSummary {
+        dir: out.to_path_buf(),
+        instances: instances.len(),
+        steps,
+        images,
+        per_task,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// A field error of one line: (field, message).
+type FieldError = (String, String);
+
+fn fe(field: impl Into<String>, message: impl Into<String>) -> FieldError {
+    (field.into(), message.into())
+}
+
+fn strings(obj: &Map<String, Value>, name: &str) -> Result<Vec<String>, FieldError> {
+    let arr = obj
+        .get(name)
+        .ok_or_else(|| fe(name, "missing"))?
+        .as_array()
+        .ok_or_else(|| fe(name, "expected an array"))?;
+    arr.iter()
+        .enumerate()
+        .map(|(i, v)| {
+            v.as_str()
+                .map(str::to_string)
+                .ok_or_else(|| fe(format!("{name}[{i}]"), "expected a string"))
+        })
+        .collect()
+}
+
+fn string(obj: &Map<String, Value>, name: &str) -> Result<String, FieldError> {
+    obj.get(name)
+        .ok_or_else(|| fe(name, "missing"))?
+        .as_str()
+        .map(str::to_string)
+        .ok_or_else(|| fe(name, "expected a string"))
+}
+
+const INSTANCE_FIELDS: [&str; 9] = [
+    "id",
+    "operator",
+    "task",
+    "operator_errors",
+    "actions",
+    "params",
+    "states",
+    "possible_tasks",
+    "images",
+];
+
+/// Parse one line of a PDDL scenario's `instances.jsonl`.
+fn parse_fields(scn: &PddlScenario, raw: &str, line: usize) -> Result<PddlInstance, FieldError> {
+    let value: Value = serde_json::from_str(raw).map_err(|e| fe("-", e.to_string()))?;
+    let obj = value
+        .as_object()
+        .ok_or_else(|| fe("-", "a line must be a JSON object"))?;
+    if let Some(k) = obj.keys().find(|k| !INSTANCE_FIELDS.contains(&k.as_str())) {
+        return Err(fe(
+            k.as_str(),
+            format!("unknown field (known: {})", INSTANCE_FIELDS.join(", ")),
+        ));
+    }
+    let id = string(obj, "id")?;
+    if id.trim().is_empty() || id.contains(['/', '\\']) || id.starts_with('.') {
+        return Err(fe("id", format!("`{id}` cannot name an image directory")));
+    }
+    let operator = string(obj, "operator")?;
+    let task = scn
+        .task(&string(obj, "task")?)
+        .map_err(|m| fe("task", m))?
+        .name
+        .clone();
+    let operator_errors = match obj.get("operator_errors") {
+        None | Some(Value::Null) => None,
+        Some(v) => Some(
+            v.as_u64()
+                .and_then(|n| u32::try_from(n).ok())
+                .ok_or_else(|| fe("operator_errors", "expected a count"))?,
+        ),
+    };
+    let actions = strings(obj, "actions")?;
+    let steps = actions
+        .iter()
+        .enumerate()
+        .map(|(i, a)| {
+            scn.view
+                .parse_step(&scn.world, a)
+                .map_err(|e| fe(format!("actions[{i}]"), e.to_string()))
+        })
+        .collect::<Result<Vec<Step>, FieldError>>()?;
+    let states_raw = obj
+        .get("states")
+        .ok_or_else(|| fe("states", "missing"))?
+        .as_array()
+        .ok_or_else(|| fe("states", "expected an array"))?;
+    if states_raw.len() != actions.len() + 1 {
+        return Err(fe(
+            "states",
+            format!(
+                "{} states for {} actions (expected one more state than actions)",
+                states_raw.len(),
+                actions.len()
+            ),
+        ));
+    }
+    let states = states_raw
+        .iter()
+        .enumerate()
+        .map(|(k, v)| {
+            scn.view
+                .read_json(&scn.world, v, true)
+                .map_err(|e| fe(format!("states[{k}]"), e.to_string()))
+        })
+        .collect::<Result<Vec<ViewState>, FieldError>>()?;
+    let params = match obj.get("params") {
+        None | Some(Value::Null) => Vec::new(),
+        Some(v) => {
+            let arr = v
+                .as_array()
+                .ok_or_else(|| fe("params", "expected an array"))?;
+            if arr.len() != actions.len() {
+                return Err(fe(
+                    "params",
+                    format!("{} params for {} actions", arr.len(), actions.len()),
+                ));
+            }
+            let mut out = Vec::with_capacity(arr.len());
+            for (i, (p, step)) in arr.iter().zip(&steps).enumerate() {
+                let per_arm = p
+                    .as_array()
+                    .ok_or_else(|| fe(format!("params[{i}]"), "expected an array, one per arm"))?;
+                if per_arm.len() != step.arms.len() {
+                    return Err(fe(
+                        format!("params[{i}]"),
+                        format!("{} entries for {} arms", per_arm.len(), step.arms.len()),
+                    ));
+                }
+                let mut acts = Vec::with_capacity(per_arm.len());
+                for (arm, (g, a)) in per_arm.iter().zip(&step.arms).enumerate() {
+                    let field = format!("params[{i}][{arm}]");
+                    let text = match g {
+                        Value::Null => {
+                            acts.push(None);
+                            continue;
+                        }
+                        Value::String(t) => t,
+                        _ => return Err(fe(field, "expected a ground action or null")),
+                    };
+                    let cands = scn.view.candidates(arm, a);
+                    let found = cands
+                        .iter()
+                        .copied()
+                        .find(|c| tokens(&scn.world.action_text(*c)) == tokens(text))
+                        .ok_or_else(|| {
+                            fe(
+                                field.clone(),
+                                format!(
+                                    "`{text}` is not a ground action of `{}`",
+                                    scn.view.arm_action_text(a)
+                                ),
+                            )
+                        })?;
+                    acts.push(Some(found));
+                }
+                out.push(acts);
+            }
+            out
+        }
+    };
+    if obj.get("possible_tasks").is_some_and(|v| !v.is_null()) {
+        return Err(fe(
+            "possible_tasks",
+            "a PDDL scenario records no Tp (docs/DATASET.md)",
+        ));
+    }
+    let images = match obj.get("images") {
+        None | Some(Value::Null) => Vec::new(),
+        Some(_) => strings(obj, "images")?,
+    };
+    if !images.is_empty() && images.len() != states.len() {
+        return Err(fe(
+            "images",
+            format!("{} images for {} states", images.len(), states.len()),
+        ));
+    }
+    for (k, rel) in images.iter().enumerate() {
+        if Path::new(rel).is_absolute() || rel.split(['/', '\\']).any(|p| p == "..") {
+            return Err(fe(
+                format!("images[{k}]"),
+                "must be a path inside the dataset directory",
+            ));
+        }
+    }
+    Ok(PddlInstance {
+        line,
+        id,
+        operator,
+        task,
+        operator_errors,
+        actions,
+        steps,
+        params,
+        states,
+        images,
+    })
+}
+
+fn parse_line(scn: &PddlScenario, raw: &str, line: usize) -> Result<PddlInstance, DatasetError> {
+    parse_fields(scn, raw, line).map_err(|(field, message)| DatasetError::Field {
+        file: INSTANCES_FILE.into(),
+        line,
+        field,
+        message,
+    })
+}
+
+fn read_meta(scn: &PddlScenario, text: &str) -> Result<DatasetMeta, DatasetError> {
+    parse_meta_of(text, &scn.name, &|name| {
+        scn.task(name).map(|t| t.name.clone())
+    })
+}
+
+impl PddlDataset {
+    /// Load `dir` as a dataset of `scn`: a malformed line is a [`DatasetError::Field`]
+    /// naming the line and the field.
+    pub fn load(dir: &Path, scn: &PddlScenario) -> Result<PddlDataset, DatasetError> {
+        dataset_dir(dir)?;
+        let meta_text = read_text(dir, META_FILE, step_io::Kind::DatasetMeta)?;
+        let meta = read_meta(scn, &meta_text).map_err(|e| e.in_dir(dir))?;
+        let text = read_text(dir, INSTANCES_FILE, step_io::Kind::DatasetLines)?;
+        let mut instances = Vec::new();
+        for (line, raw) in lines(&text) {
+            instances.push(parse_line(scn, raw, line).map_err(|e| e.in_dir(dir))?);
+        }
+        Ok(PddlDataset {
+            dir: dir.to_path_buf(),
+            meta,
+            instances,
+        })
+    }
+
+    /// The numbers `step dataset stats` prints. A PDDL scenario records no `Tp`, so
+    /// `states_tp_without_task` is 0.
+    pub fn stats(&self, scn: &PddlScenario) -> Stats {
+        let is_example = |i: &PddlInstance| self.meta.example_pool.operators.contains(&i.operator);
+        let lengths: Vec<u64> = self
+            .instances
+            .iter()
+            .map(|i| i.actions.len() as u64)
+            .collect();
+        let errors: Vec<u64> = self
+            .instances
+            .iter()
+            .filter_map(|i| i.operator_errors.map(u64::from))
+            .collect();
+        let steps: usize = self.instances.iter().map(|i| i.actions.len()).sum();
+        let noop = scn.view.actions.iter().position(|a| a.noop);
+        let both = self
+            .instances
+            .iter()
+            .flat_map(|i| i.steps.iter())
+            .filter(|s| s.arms.iter().filter(|a| Some(a.action) != noop).count() >= 2)
+            .count();
+        Stats {
+            instances: self.instances.len(),
+            example_pool: self.instances.iter().filter(|i| is_example(i)).count(),
+            evaluated: self.instances.iter().filter(|i| !is_example(i)).count(),
+            per_task: scn
+                .tasks
+                .iter()
+                .map(|t| {
+                    (
+                        t.name.clone(),
+                        self.instances.iter().filter(|i| i.task == t.name).count(),
+                    )
+                })
+                .collect(),
+            per_operator: self
+                .meta
+                .operators
+                .iter()
+                .map(|o| {
+                    (
+                        o.id.clone(),
+                        self.instances.iter().filter(|i| i.operator == o.id).count(),
+                    )
+                })
+                .collect(),
+            length: Distribution::of(&lengths),
+            operator_errors: Distribution::of(&errors),
+            both_arms_pct: if steps == 0 {
+                0.0
+            } else {
+                100.0 * both as f64 / steps as f64
+            },
+            states_tp_without_task: 0,
+            states: self.instances.iter().map(|i| i.states.len()).sum(),
+        }
+    }
+}
+
+/// The values in which two view states differ, as `key.attribute: a vs b`.
+fn view_diff(view: &StateView, a: &ViewState, b: &ViewState, a_says: &str, b_says: &str) -> String {
+    let mut out = Vec::new();
+    for ((slot, x), y) in view.slots.iter().zip(&a.values).zip(&b.values) {
+        let attrs = view
+            .classes
+            .get(slot.class)
+            .map(|c| c.attributes.clone())
+            .unwrap_or_default();
+        match (x, y) {
+            (Some(x), Some(y)) => {
+                for ((name, p), q) in attrs.iter().zip(x).zip(y) {
+                    if p != q {
+                        out.push(format!(
+                            "{}.{name}: {a_says} `{p}`, {b_says} `{q}`",
+                            slot.key
+                        ));
+                    }
+                }
+            }
+            (None, None) => {}
+            _ => out.push(format!("{}: given on one side only", slot.key)),
+        }
+    }
+    out.join("; ")
+}
+
+/// Replay one instance: (steps replayed, images decoded, problems).
+fn check_instance(
+    scn: &PddlScenario,
+    dir: &Path,
+    inst: &PddlInstance,
+    image_size: Option<ImageSize>,
+) -> (usize, usize, Vec<Problem>) {
+    let (world, view) = (&scn.world, &scn.view);
+    let id = inst.id.as_str();
+    let mut out = Vec::new();
+    let mut states: Vec<Option<State>> = Vec::with_capacity(inst.states.len());
+    for (k, v) in inst.states.iter().enumerate() {
+        match view.to_state(world, v) {
+            Ok(s) => states.push(Some(s)),
+            Err(e) => {
+                out.push(problem(id, Some(k), format!("states[{k}]"), e.to_string()));
+                states.push(None);
+            }
+        }
+    }
+    for (i, step) in inst.steps.iter().enumerate() {
+        let k = i + 1;
+        let (Some(Some(prev)), Some(recorded)) = (states.get(i), inst.states.get(k)) else {
+            continue;
+        };
+        let next = match inst.params.get(i) {
+            Some(acts) => match view.apply(world, prev, step, acts) {
+                Ok(n) => n,
+                Err(r) => {
+                    out.push(problem(
+                        id,
+                        Some(k),
+                        format!("actions[{i}]"),
+                        format!(
+                            "`{}` does not apply to states[{i}] with params[{i}]: {}",
+                            inst.actions.get(i).map(String::as_str).unwrap_or("?"),
+                            view.describe(world, step, &r)
+                        ),
+                    ));
+                    continue;
+                }
+            },
+            None => {
+                // No params: some binding must give the recorded state.
+                let outcomes = view.outcomes(world, prev, step);
+                if outcomes.is_empty() {
+                    let why = view
+                        .explain(world, prev, step)
+                        .map(|r| view.describe(world, step, &r))
+                        .unwrap_or_default();
+                    out.push(problem(
+                        id,
+                        Some(k),
+                        format!("actions[{i}]"),
+                        format!(
+                            "`{}` does not apply to states[{i}]: {why}",
+                            inst.actions.get(i).map(String::as_str).unwrap_or("?")
+                        ),
+                    ));
+                    continue;
+                }
+                let hit = outcomes
+                    .iter()
+                    .find(|o| view.of_state(world, &o.next).ok().as_ref() == Some(recorded));
+                match hit.or(outcomes.first()) {
+                    Some(o) => o.next.clone(),
+                    None => continue,
+                }
+            }
+        };
+        match view.of_state(world, &next) {
+            Ok(got) if got == *recorded => {}
+            Ok(got) => out.push(problem(
+                id,
+                Some(k),
+                format!("states[{k}]"),
+                format!(
+                    "`{}` from states[{i}] does not give the recorded state: {}",
+                    inst.actions.get(i).map(String::as_str).unwrap_or("?"),
+                    view_diff(view, &got, recorded, "the step gives", "the record says")
+                ),
+            )),
+            Err(e) => out.push(problem(id, Some(k), format!("states[{k}]"), e.to_string())),
+        }
+    }
+    let n = inst.states.len().saturating_sub(1);
+    if let (Ok(task), Some(last)) = (scn.task(&inst.task), inst.states.last()) {
+        let d = task.goal.distance(view, last);
+        if d != 0 {
+            let nearest = task
+                .goal
+                .relabelings()
+                .iter()
+                .min_by_key(|g| view.distance(last, g))
+                .map(|g| view_diff(view, last, g, "the state has", "the goal wants"))
+                .unwrap_or_default();
+            out.push(problem(
+                id,
+                Some(n),
+                format!("states[{n}]"),
+                format!(
+                    "the last state is at d_T = {d} from the goal of {} ({nearest})",
+                    task.name
+                ),
+            ));
+        }
+    }
+    let mut images = 0;
+    for (k, rel) in inst.images.iter().enumerate() {
+        images += 1;
+        if let Err(m) = check_png(dir, &dir.join(rel), image_size) {
+            out.push(problem(id, Some(k), format!("images[{k}]"), m));
+        }
+    }
+    (inst.steps.len(), images, out)
+}
+
+/// Check the dataset of `scn` in `dir`: every line read, every step replayed with the
+/// engine, every last state against its task's goal, every image decoded, the counts. An
+/// `Err` only when the directory cannot be read at all.
+pub fn check(dir: &Path, scn: &PddlScenario) -> Result<CheckReport, DatasetError> {
+    dataset_dir(dir)?;
+    let mut report = CheckReport::default();
+    let meta = match read_text(dir, META_FILE, step_io::Kind::DatasetMeta)
+        .and_then(|t| read_meta(scn, &t))
+    {
+        Ok(m) => Some(m),
+        Err(e) => {
+            report
+                .problems
+                .push(problem(META_FILE, None, "-", e.to_string()));
+            None
+        }
+    };
+    let text = match read_text(dir, INSTANCES_FILE, step_io::Kind::DatasetLines) {
+        Ok(t) => t,
+        Err(e) => {
+            report
+                .problems
+                .push(problem(INSTANCES_FILE, None, "-", e.to_string()));
+            return Ok(report);
+        }
+    };
+    let mut instances = Vec::new();
+    let mut unreadable = 0;
+    for (line, raw) in lines(&text) {
+        report.instances += 1;
+        match parse_fields(scn, raw, line) {
+            Ok(i) => instances.push(i),
+            Err((field, message)) => {
+                unreadable += 1;
+                let label = line_id(raw).unwrap_or_else(|| format!("{INSTANCES_FILE}:{line}"));
+                let step = field.split_once('[').and_then(|(name, rest)| {
+                    let i: usize = rest.split_once(']')?.0.parse().ok()?;
+                    match name {
+                        "actions" | "params" => Some(i + 1),
+                        "states" | "images" => Some(i),
+                        _ => None,
+                    }
+                });
+                report.problems.push(problem(
+                    &label,
+                    step,
+                    field,
+                    format!("{INSTANCES_FILE}:{line}: {message}"),
+                ));
+            }
+        }
+    }
+    if let Some(meta) = &meta {
+        let lines: Vec<LineSummary<'_>> = instances
+            .iter()
+            .map(|i| LineSummary {
+                id: &i.id,
+                operator: &i.operator,
+                task: &i.task,
+                steps: i.actions.len(),
+                images: i.images.len(),
+            })
+            .collect();
+        check_meta(meta, &lines, unreadable, &mut report);
+    }
+    let image_size = meta.as_ref().and_then(|m| m.image_size);
+    let per_instance: Vec<(usize, usize, Vec<Problem>)> = instances
+        .par_iter()
+        .map(|inst| check_instance(scn, dir, inst, image_size))
+        .collect();
+    for (steps, images, problems) in per_instance {
+        report.steps += steps;
+        report.images += images;
+        report.problems.extend(problems);
+    }
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests;
