@@ -66,7 +66,11 @@ fn a_blocksworld_dataset_is_generated_checked_and_described() {
     let dir = tmp.path().join("bw");
     let out = generate(&dir, "5");
     assert!(out.status.success(), "{}", text(&out.stderr));
-    assert!(text(&out.stdout).contains("wrote 12 instances"), "{}", text(&out.stdout));
+    assert!(
+        text(&out.stdout).contains("wrote 12 instances"),
+        "{}",
+        text(&out.stdout)
+    );
     let meta: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("dataset.json")).unwrap()).unwrap();
     assert_eq!(meta["scenario"], "blocksworld");
@@ -96,13 +100,26 @@ fn a_blocksworld_dataset_is_generated_checked_and_described() {
     }
 
     let out = step(&["dataset", "check", dir.to_str().unwrap()]);
-    assert!(out.status.success(), "{}{}", text(&out.stdout), text(&out.stderr));
-    assert!(text(&out.stdout).contains("12 instances"), "{}", text(&out.stdout));
+    assert!(
+        out.status.success(),
+        "{}{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    assert!(
+        text(&out.stdout).contains("12 instances"),
+        "{}",
+        text(&out.stdout)
+    );
     assert!(text(&out.stdout).contains("0 problem(s)"));
 
     let out = step(&["dataset", "stats", dir.to_str().unwrap()]);
     assert!(out.status.success(), "{}", text(&out.stderr));
-    assert!(text(&out.stdout).contains("instances: 12"), "{}", text(&out.stdout));
+    assert!(
+        text(&out.stdout).contains("instances: 12"),
+        "{}",
+        text(&out.stdout)
+    );
     let out = step(&["dataset", "stats", dir.to_str().unwrap(), "--json"]);
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["instances"], 12);
@@ -117,10 +134,25 @@ fn a_blocksworld_dataset_is_generated_checked_and_described() {
         "--scenario",
         scn.to_str().unwrap(),
     ]);
-    assert!(out.status.success(), "{}{}", text(&out.stdout), text(&out.stderr));
-    let out = step(&["dataset", "check", dir.to_str().unwrap(), "--scenario", "blocks"]);
+    assert!(
+        out.status.success(),
+        "{}{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    let out = step(&[
+        "dataset",
+        "check",
+        dir.to_str().unwrap(),
+        "--scenario",
+        "blocks",
+    ]);
     assert_eq!(out.status.code(), Some(2), "{}", text(&out.stdout));
-    assert!(text(&out.stderr).contains("blocksworld"), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stderr).contains("blocksworld"),
+        "{}",
+        text(&out.stderr)
+    );
 }
 
 #[test]
@@ -143,7 +175,8 @@ fn check_catches_a_wrong_action_and_a_wrong_state_by_instance_and_field() {
     assert_eq!(out.status.code(), Some(1), "{}", text(&out.stderr));
     let report = text(&out.stdout);
     assert!(
-        report.contains("instance 0001, step 1, field actions[0]") && report.contains("does not apply"),
+        report.contains("instance 0001, step 1, field actions[0]")
+            && report.contains("does not apply"),
         "{report}"
     );
     assert!(

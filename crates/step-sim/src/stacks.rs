@@ -176,6 +176,14 @@ impl Renderer {
         }
     }
 
+    /// The renderer a loaded scenario's manifest selects ([`step_pddl::Renderer`]: its
+    /// name and its own fields); `file` is the manifest, for errors.
+    pub fn for_scenario(r: &step_pddl::Renderer, file: &str) -> Result<Renderer, StacksError> {
+        let mut obj = r.fields.clone();
+        obj.insert("name".into(), Value::String(r.name.clone()));
+        Renderer::from_manifest(&Value::Object(obj), file)
+    }
+
     /// The renderer's name.
     pub fn name(&self) -> &'static str {
         match self {

@@ -11,16 +11,17 @@
 //!   line without them is checked by asking whether *some* binding gives the next state;
 //! * `states`: `S_0..S_n` in the view's JSON form with its hidden keys too (the full
 //!   state; the model is shown the visible keys only);
-//! * `possible_tasks`: absent — the scenario format has no `Tp` rule yet (no notion of a
-//!   neutral object), so `Tp` is not recorded;
+//! * `possible_tasks`: `Tp_0..Tp_n` by the scenario's rule
+//!   ([`step_pddl::PddlTaskSet::possible_tasks`]) plus the instance's own task
+//!   ([`recorded_possible_tasks`]); optional when reading;
 //! * `images`: `I_0..I_n`, drawn by the scenario's renderer ([`crate::stacks`]).
 //!
 //! [`generate`] records the instances with the [`crate::generic_operators`] (instance
 //! `i` builds task `i mod tasks`, operator `i mod operators`, the block world's seeding:
 //! [`super::instance_seed`]), in parallel, written in index order: same seed, same bytes.
 //! [`check`] replays every step with the engine ([`StateView::apply`]), compares each next
-//! state with the recorded one, checks the last against the task's goal up to relabeling
-//! (`d_T = 0`), decodes every image, and checks the counts.
+//! state with the recorded one, recomputes every `Tp`, checks the last state against the
+//! task's goal up to relabeling (`d_T = 0`), decodes every image, and checks the counts.
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -32,7 +33,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::{Map, Value};
-use step_pddl::{ActionId, State, StateView, Step, ViewGoal, ViewState, World, tokens};
+use step_pddl::{ActionId, PddlScenario, PddlTask, State, StateView, Step, ViewState, tokens};
 
 use super::check::{LineSummary, check_meta, check_png, problem};
 use super::format::{dataset_dir, line_id, lines, parse_meta_of, read_text};
@@ -46,59 +47,43 @@ use crate::generic_operators::scrambled_start;
 use crate::operators::{Operator, operators};
 use crate::outdir::Staged;
 use crate::render::RenderOptions;
-use crate::stacks::{Renderer, ViewBoxes};
+use crate::stacks::{Renderer, StacksError, ViewBoxes};
 
-/// A task of a PDDL scenario: its name and its goal under every relabeling.
-#[derive(Debug, Clone)]
-pub struct PddlTask {
-    /// The name (task-file spelling).
-    pub name: String,
-    /// The goal.
-    pub goal: ViewGoal,
+/// The scenario's name, as `dataset.json` records it.
+fn name(scn: &PddlScenario) -> &str {
+    &scn.manifest().name
 }
 
-/// What a dataset of a PDDL scenario needs of the scenario.
-#[derive(Debug, Clone)]
-pub struct PddlScenario {
-    /// The scenario's name, recorded in `dataset.json`.
-    pub name: String,
-    /// The grounded domain and problem.
-    pub world: World,
-    /// The state view.
-    pub view: StateView,
-    /// The tasks, in task-file order.
-    pub tasks: Vec<PddlTask>,
-    /// The renderer of its images.
-    pub renderer: Renderer,
+/// The renderer the scenario's manifest selects.
+pub fn renderer(scn: &PddlScenario) -> Result<Renderer, StacksError> {
+    Renderer::for_scenario(scn.renderer(), &scn.manifest().file)
 }
 
-impl PddlScenario {
-    /// The boxes and arms the renderer reads (empty for a renderer that needs none).
-    pub fn boxes(&self) -> Result<ViewBoxes, crate::stacks::StacksError> {
-        match &self.renderer {
-            Renderer::Stacks(spec) => ViewBoxes::of_view(&self.view, &spec.class),
-            Renderer::Blocks => Ok(ViewBoxes::default()),
-        }
+/// The boxes and arms the scenario's renderer reads (none for the block world's).
+pub fn boxes(scn: &PddlScenario, renderer: &Renderer) -> Result<ViewBoxes, StacksError> {
+    match renderer {
+        Renderer::Stacks(spec) => ViewBoxes::of_view(&scn.view, &spec.class),
+        Renderer::Blocks => Ok(ViewBoxes::default()),
     }
+}
 
-    /// The task called `name`, ignoring case and spacing.
-    pub fn task(&self, name: &str) -> Result<&PddlTask, String> {
-        let want = tokens(name);
-        self.tasks
-            .iter()
-            .find(|t| tokens(&t.name) == want)
-            .ok_or_else(|| {
-                format!(
-                    "unknown task `{name}` (the tasks of {}: {})",
-                    self.name,
-                    self.tasks
-                        .iter()
-                        .map(|t| t.name.as_str())
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )
-            })
-    }
+fn task<'a>(scn: &'a PddlScenario, name: &str) -> Result<&'a PddlTask, String> {
+    scn.tasks.get(name).map_err(|e| e.to_string())
+}
+
+/// `Tp_k` as recorded: the scenario's `Tp` ([`step_pddl::PddlTaskSet::possible_tasks`])
+/// plus the instance's own task, in task-file order — the block world's rule
+/// ([`super::recorded_possible_tasks`]): every state of a recording is on the way to its
+/// task, even in the middle of an error.
+pub fn recorded_possible_tasks(scn: &PddlScenario, state: &ViewState, task: &str) -> Vec<String> {
+    let strict = scn.tasks.possible_tasks(&scn.view, state);
+    let own = scn.tasks.get(task).ok().map(|t| t.name.as_str());
+    scn.tasks
+        .names()
+        .into_iter()
+        .filter(|n| strict.contains(n) || own == Some(*n))
+        .map(str::to_string)
+        .collect()
 }
 
 /// One recorded instance of a PDDL scenario.
@@ -123,6 +108,8 @@ pub struct PddlInstance {
     pub params: Vec<Vec<Option<ActionId>>>,
     /// `S_0..S_n` (visible and hidden values).
     pub states: Vec<ViewState>,
+    /// `Tp_0..Tp_n` (task-file spelling); empty when the line has none.
+    pub possible_tasks: Vec<Vec<String>>,
     /// `I_0..I_n`, relative to the dataset directory; empty without images.
     pub images: Vec<String>,
 }
@@ -147,6 +134,7 @@ struct InstanceOut<'a> {
     actions: &'a [String],
     params: Vec<Vec<Option<String>>>,
     states: Vec<Value>,
+    possible_tasks: &'a [Vec<String>],
     images: &'a [String],
 }
 
@@ -167,6 +155,7 @@ fn instance_out<'a>(scn: &PddlScenario, i: &'a PddlInstance) -> InstanceOut<'a> 
             })
             .collect(),
         states: i.states.iter().map(|s| scn.view.to_json(s, true)).collect(),
+        possible_tasks: &i.possible_tasks,
         images: &i.images,
     }
 }
@@ -176,16 +165,18 @@ fn build_instance(
     scn: &PddlScenario,
     config: &GenerateConfig,
     ops: &[Operator],
+    renderer: &Renderer,
     boxes: &ViewBoxes,
     out: &Path,
     index: usize,
 ) -> Result<PddlInstance, DatasetError> {
     let task = scn
         .tasks
-        .get(index % scn.tasks.len().max(1))
+        .tasks
+        .get(index % scn.tasks.tasks.len().max(1))
         .ok_or_else(|| DatasetError::Config {
             field: "tasks".into(),
-            message: format!("the scenario {} has no tasks", scn.name),
+            message: format!("the scenario {} has no tasks", name(scn)),
         })?;
     let op = ops
         .get(index % ops.len().max(1))
@@ -204,7 +195,7 @@ fn build_instance(
     for attempt in 0..MAX_ATTEMPTS {
         let mut rng = ChaCha8Rng::seed_from_u64(instance_seed(config.seed, index, attempt));
         let start = scrambled_start(&scn.world, &scn.view, &mut rng);
-        match op.perform_pddl(&scn.world, &scn.view, &task.goal, &start, &mut rng) {
+        match op.perform_pddl(&scn.world, &scn.view, &task.view_goal, &start, &mut rng) {
             Ok(ep) => {
                 found = Some(ep);
                 break;
@@ -240,8 +231,7 @@ fn build_instance(
             // An idle step changes nothing the renderer reads: reuse the bytes.
             let bytes = match &previous {
                 Some((j, b)) if *j == json => b.clone(),
-                _ => scn
-                    .renderer
+                _ => renderer
                     .render_png(&json, boxes, &opts)
                     .map_err(|e| gen_err(format!("rendering S_{k}: {e}")))?,
             };
@@ -265,6 +255,10 @@ fn build_instance(
             .collect(),
         steps: ep.steps.iter().map(|s| s.step.clone()).collect(),
         params: ep.steps.iter().map(|s| s.actions.clone()).collect(),
+        possible_tasks: states
+            .iter()
+            .map(|s| recorded_possible_tasks(scn, s, &task.name))
+            .collect(),
         states,
         images,
     })
@@ -289,16 +283,18 @@ pub fn generate(
 ) -> Result<DatasetSummary, DatasetError> {
     let started = Instant::now();
     config.validate()?;
-    if scn.tasks.is_empty() {
+    if scn.tasks.tasks.is_empty() {
         return Err(DatasetError::Config {
             field: "tasks".into(),
-            message: format!("the scenario {} has no tasks", scn.name),
+            message: format!("the scenario {} has no tasks", name(scn)),
         });
     }
-    let boxes = scn.boxes().map_err(|e| DatasetError::Config {
+    let config_err = |e: StacksError| DatasetError::Config {
         field: "renderer".into(),
         message: e.to_string(),
-    })?;
+    };
+    let renderer = renderer(scn).map_err(config_err)?;
+    let boxes = boxes(scn, &renderer).map_err(config_err)?;
     let staged = Staged::begin(out, is_dataset)?;
     let dir = staged.path().to_path_buf();
     let ops = operators(config.operators);
@@ -311,7 +307,7 @@ pub fn generate(
     let built: Result<Vec<PddlInstance>, DatasetError> = (0..config.instances)
         .into_par_iter()
         .map(|i| {
-            let r = build_instance(scn, config, &ops, &boxes, &dir, i);
+            let r = build_instance(scn, config, &ops, &renderer, &boxes, &dir, i);
             bar.inc(1);
             r
         })
@@ -331,6 +327,7 @@ pub fn generate(
     drop(w);
 
     let per_task: Vec<(String, usize)> = scn
+        .tasks
         .tasks
         .iter()
         .map(|t| {
@@ -383,7 +380,7 @@ pub fn generate(
             width: config.width,
             height: config.height,
         }),
-        scenario: Some(scn.name.clone()),
+        scenario: Some(name(scn).to_string()),
     };
     let meta_path = dir.join(META_FILE);
     let mut text =
@@ -461,8 +458,7 @@ fn parse_fields(scn: &PddlScenario, raw: &str, line: usize) -> Result<PddlInstan
         return Err(fe("id", format!("`{id}` cannot name an image directory")));
     }
     let operator = string(obj, "operator")?;
-    let task = scn
-        .task(&string(obj, "task")?)
+    let task_name = task(scn, &string(obj, "task")?)
         .map_err(|m| fe("task", m))?
         .name
         .clone();
@@ -563,12 +559,36 @@ fn parse_fields(scn: &PddlScenario, raw: &str, line: usize) -> Result<PddlInstan
             out
         }
     };
-    if obj.get("possible_tasks").is_some_and(|v| !v.is_null()) {
-        return Err(fe(
-            "possible_tasks",
-            "a PDDL scenario records no Tp (docs/DATASET.md)",
-        ));
-    }
+    let possible_tasks = match obj.get("possible_tasks") {
+        None | Some(Value::Null) => Vec::new(),
+        Some(v) => {
+            let arr = v
+                .as_array()
+                .ok_or_else(|| fe("possible_tasks", "expected an array"))?;
+            if arr.len() != states.len() {
+                return Err(fe(
+                    "possible_tasks",
+                    format!("{} entries for {} states", arr.len(), states.len()),
+                ));
+            }
+            let mut out = Vec::with_capacity(arr.len());
+            for (k, tp) in arr.iter().enumerate() {
+                let field = format!("possible_tasks[{k}]");
+                let names = tp
+                    .as_array()
+                    .ok_or_else(|| fe(field.clone(), "expected an array of task names"))?;
+                let mut list = Vec::with_capacity(names.len());
+                for n in names {
+                    let n = n
+                        .as_str()
+                        .ok_or_else(|| fe(field.clone(), "expected task names"))?;
+                    list.push(task(scn, n).map_err(|m| fe(field.clone(), m))?.name.clone());
+                }
+                out.push(list);
+            }
+            out
+        }
+    };
     let images = match obj.get("images") {
         None | Some(Value::Null) => Vec::new(),
         Some(_) => strings(obj, "images")?,
@@ -591,12 +611,13 @@ fn parse_fields(scn: &PddlScenario, raw: &str, line: usize) -> Result<PddlInstan
         line,
         id,
         operator,
-        task,
+        task: task_name,
         operator_errors,
         actions,
         steps,
         params,
         states,
+        possible_tasks,
         images,
     })
 }
@@ -611,9 +632,7 @@ fn parse_line(scn: &PddlScenario, raw: &str, line: usize) -> Result<PddlInstance
 }
 
 fn read_meta(scn: &PddlScenario, text: &str) -> Result<DatasetMeta, DatasetError> {
-    parse_meta_of(text, &scn.name, &|name| {
-        scn.task(name).map(|t| t.name.clone())
-    })
+    parse_meta_of(text, name(scn), &|n| task(scn, n).map(|t| t.name.clone()))
 }
 
 impl PddlDataset {
@@ -635,8 +654,7 @@ impl PddlDataset {
         })
     }
 
-    /// The numbers `step dataset stats` prints. A PDDL scenario records no `Tp`, so
-    /// `states_tp_without_task` is 0.
+    /// The numbers `step dataset stats` prints.
     pub fn stats(&self, scn: &PddlScenario) -> Stats {
         let is_example = |i: &PddlInstance| self.meta.example_pool.operators.contains(&i.operator);
         let lengths: Vec<u64> = self
@@ -662,6 +680,7 @@ impl PddlDataset {
             example_pool: self.instances.iter().filter(|i| is_example(i)).count(),
             evaluated: self.instances.iter().filter(|i| !is_example(i)).count(),
             per_task: scn
+                .tasks
                 .tasks
                 .iter()
                 .map(|t| {
@@ -689,7 +708,16 @@ impl PddlDataset {
             } else {
                 100.0 * both as f64 / steps as f64
             },
-            states_tp_without_task: 0,
+            states_tp_without_task: self
+                .instances
+                .iter()
+                .map(|i| {
+                    i.possible_tasks
+                        .iter()
+                        .filter(|tp| !tp.contains(&i.task))
+                        .count()
+                })
+                .sum(),
             states: self.instances.iter().map(|i| i.states.len()).sum(),
         }
     }
@@ -808,11 +836,26 @@ fn check_instance(
         }
     }
     let n = inst.states.len().saturating_sub(1);
-    if let (Ok(task), Some(last)) = (scn.task(&inst.task), inst.states.last()) {
-        let d = task.goal.distance(view, last);
+    for (k, (tp, s)) in inst.possible_tasks.iter().zip(&inst.states).enumerate() {
+        let want = recorded_possible_tasks(scn, s, &inst.task);
+        if *tp != want {
+            out.push(problem(
+                id,
+                Some(k),
+                format!("possible_tasks[{k}]"),
+                format!(
+                    "recorded [{}], the rule gives [{}]",
+                    tp.join(", "),
+                    want.join(", ")
+                ),
+            ));
+        }
+    }
+    if let (Ok(task), Some(last)) = (task(scn, &inst.task), inst.states.last()) {
+        let d = task.view_goal.distance(view, last);
         if d != 0 {
             let nearest = task
-                .goal
+                .view_goal
                 .relabelings()
                 .iter()
                 .min_by_key(|g| view.distance(last, g))

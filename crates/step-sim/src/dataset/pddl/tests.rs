@@ -3,51 +3,10 @@ use std::collections::BTreeMap;
 use serde_json::json;
 
 use super::*;
-use crate::stacks::Renderer;
 
-/// Blocksworld (step-pddl's test data, an `Idle` text added) with two towers as tasks.
+/// The built-in Blocksworld scenario (`scenarios/blocksworld`).
 pub(crate) fn scenario() -> PddlScenario {
-    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../step-pddl/tests/data");
-    let world = World::load(&data.join("bw-domain.pddl"), &data.join("bw-problem.pddl")).unwrap();
-    let text = std::fs::read_to_string(data.join("bw-view.json"))
-        .unwrap()
-        .replace(
-            r#""actions": ["#,
-            r#""actions": [{"text": "Idle", "noop": true},"#,
-        );
-    let view = StateView::parse(&text, "bw-view.json", &world).unwrap();
-    let task = |name: &str, goal: Value| {
-        let v = view.read_json(&world, &goal, false).unwrap();
-        PddlTask {
-            name: name.into(),
-            goal: view.goal(&world, &v).unwrap(),
-        }
-    };
-    let tasks = vec![
-        task(
-            "Tower",
-            json!({"block a": {"location": "block b"}, "block b": {"location": "block c"},
-                "block c": {"location": "block d"}, "block d": {"location": "table"}}),
-        ),
-        task(
-            "Two pairs",
-            json!({"block a": {"location": "block b"}, "block b": {"location": "table"},
-                "block c": {"location": "block d"}, "block d": {"location": "table"}}),
-        ),
-    ];
-    let renderer = Renderer::from_manifest(
-        &json!({"name": "stacks", "class": "block", "attribute": "location", "table": "table",
-            "on": "block {}", "held": "gripper"}),
-        "scenario.json",
-    )
-    .unwrap();
-    PddlScenario {
-        name: "bw-test".into(),
-        world,
-        view,
-        tasks,
-        renderer,
-    }
+    PddlScenario::find("blocksworld").unwrap()
 }
 
 fn config(images: bool) -> GenerateConfig {
@@ -90,10 +49,12 @@ fn the_same_seed_gives_the_same_bytes_and_the_dataset_checks() {
     assert!(fa == fb, "two generations with one seed differ");
     assert_eq!(summary.instances, 12);
     assert_eq!(summary.images, summary.steps + 12);
-    assert_eq!(
-        summary.per_task,
-        vec![("Tower".into(), 6), ("Two pairs".into(), 6)]
-    );
+    let n = scn.tasks.tasks.len();
+    assert_eq!(summary.per_task.len(), n);
+    for (i, (name, count)) in summary.per_task.iter().enumerate() {
+        assert_eq!(*name, scn.tasks.tasks[i].name);
+        assert_eq!(*count, 12 / n + usize::from(i < 12 % n), "{name}");
+    }
     let other = tmp.path().join("c");
     generate(
         &scn,
@@ -118,23 +79,29 @@ fn the_same_seed_gives_the_same_bytes_and_the_dataset_checks() {
 
     // dataset.json names the scenario; the block world's loader refuses it by name.
     let meta: Value = serde_json::from_slice(&fa["dataset.json"]).unwrap();
-    assert_eq!(meta["scenario"], "bw-test");
-    assert_eq!(crate::dataset::scenario_of(&a).unwrap(), "bw-test");
+    assert_eq!(meta["scenario"], "blocksworld");
+    assert_eq!(crate::dataset::scenario_of(&a).unwrap(), "blocksworld");
     let e = crate::dataset::Dataset::load(&a).unwrap_err().to_string();
-    assert!(e.contains("scenario") && e.contains("bw-test"), "{e}");
+    assert!(e.contains("scenario") && e.contains("blocksworld"), "{e}");
 
     // A line: step texts, ground actions, view states with every key.
     let text = String::from_utf8(fa["instances.jsonl"].clone()).unwrap();
     let first: Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
     let action = first["actions"][0].as_str().unwrap();
     assert!(
-        ["Pick up", "Put down", "Stack", "Unstack", "Idle"]
+        ["Pick up", "Put down", "Stack", "Unstack"]
             .iter()
             .any(|p| action.starts_with(p)),
         "{action}"
     );
     assert!(first["states"][0]["block a"]["location"].is_string());
-    assert!(first.get("possible_tasks").is_none());
+    // Tp_0 holds the instance's own task; Tp of the last state is exactly it, or more
+    // tasks the built structure is on the way to.
+    let tp = first["possible_tasks"].as_array().unwrap();
+    assert_eq!(tp.len(), first["states"].as_array().unwrap().len());
+    for t in tp {
+        assert!(t.as_array().unwrap().contains(&first["task"]), "{t}");
+    }
 
     let ds = PddlDataset::load(&a, &scn).unwrap();
     let stats = ds.stats(&scn);
@@ -221,14 +188,12 @@ fn a_final_state_off_the_goal_is_caught() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("ds");
     generate(&scn, &config(false), &dir, false).unwrap();
-    // Drop the last step: the last state then misses the goal (unless the step was idle).
-    let text = std::fs::read_to_string(dir.join(INSTANCES_FILE)).unwrap();
-    let line: Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
-    assert_ne!(line["actions"].as_array().unwrap().last().unwrap(), "Idle");
+    // Drop the last step (Blocksworld has no idle step): the last state misses the goal.
     rewrite(&dir, 0, |v| {
         v["actions"].as_array_mut().unwrap().pop();
         v["params"].as_array_mut().unwrap().pop();
         v["states"].as_array_mut().unwrap().pop();
+        v["possible_tasks"].as_array_mut().unwrap().pop();
     });
     let report = check(&dir, &scn).unwrap();
     assert!(
@@ -240,6 +205,24 @@ fn a_final_state_off_the_goal_is_caught() {
     );
     assert!(
         report.problems.iter().any(|p| p.field == "counts.steps"),
+        "{:?}",
+        report.problems
+    );
+}
+
+#[test]
+fn a_wrong_tp_is_caught() {
+    let scn = scenario();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("ds");
+    generate(&scn, &config(false), &dir, false).unwrap();
+    rewrite(&dir, 3, |v| v["possible_tasks"][1] = json!([]));
+    let report = check(&dir, &scn).unwrap();
+    assert!(
+        report
+            .problems
+            .iter()
+            .any(|p| p.instance == "0003" && p.field == "possible_tasks[1]" && p.step == Some(1)),
         "{:?}",
         report.problems
     );
