@@ -4,10 +4,14 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use anyhow::Context;
-use step_sim::dataset::{Dataset, GenerateConfig, Stats, check, generate};
+use anyhow::{Context, bail};
+use step_sim::dataset::pddl::{self, PddlDataset};
+use step_sim::dataset::{
+    CheckReport, Dataset, DatasetSummary, GenerateConfig, Stats, check_with_tasks, generate,
+};
 
 use crate::output;
+use crate::scenario_arg::{DEFAULT_SCENARIO, Loaded, ScenarioArg};
 
 /// The `dataset` subcommands.
 #[derive(Debug, clap::Subcommand)]
@@ -18,6 +22,10 @@ pub enum DatasetCmd {
     Check {
         /// The dataset directory.
         dir: PathBuf,
+        /// The scenario (default: the one dataset.json names); a folder for a scenario
+        /// that is not built in.
+        #[command(flatten)]
+        scenario: ScenarioArg,
     },
     /// Instances per task and operator, lengths, error actions.
     Stats {
@@ -26,6 +34,9 @@ pub enum DatasetCmd {
         /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
+        /// The scenario (default: the one dataset.json names).
+        #[command(flatten)]
+        scenario: ScenarioArg,
     },
 }
 
@@ -56,6 +67,9 @@ pub struct GenerateArgs {
     /// Image height in pixels.
     #[arg(long, default_value_t = 480)]
     pub height: u32,
+    /// The scenario whose tasks the operators build (default: blocks).
+    #[command(flatten)]
+    pub scenario: ScenarioArg,
 }
 
 impl GenerateArgs {
@@ -73,13 +87,42 @@ impl GenerateArgs {
     }
 }
 
+/// The scenario a dataset is read with: `--scenario` if given (it must be the one
+/// `dataset.json` names), else the one `dataset.json` names.
+fn dataset_scenario(dir: &std::path::Path, arg: &ScenarioArg) -> anyhow::Result<Loaded> {
+    let recorded = step_sim::dataset::scenario_of(dir)?;
+    let arg = match &arg.scenario {
+        Some(_) => arg.clone(),
+        // The block world's datasets load exactly as before scenarios existed.
+        None if recorded == DEFAULT_SCENARIO => ScenarioArg::default(),
+        None => ScenarioArg {
+            scenario: Some(recorded.clone()),
+        },
+    };
+    let loaded = arg.load()?;
+    let name = match &loaded {
+        Loaded::Blocks { dir, .. } => dir.manifest.name.clone(),
+        Loaded::Pddl(scn) => scn.manifest().name.clone(),
+    };
+    if name != recorded {
+        bail!(
+            "{}: the dataset is of scenario `{recorded}`, but --scenario gives `{name}`",
+            dir.join(step_sim::dataset::META_FILE).display()
+        );
+    }
+    Ok(loaded)
+}
+
 /// Run a `dataset` subcommand; the exit code is 0 on success, 1 when `check` finds
 /// problems.
 pub fn run(cmd: &DatasetCmd) -> anyhow::Result<i32> {
     match cmd {
         DatasetCmd::Generate(args) => {
-            let summary = generate(&args.config(), &args.out, true)
-                .with_context(|| format!("generating into {}", args.out.display()))?;
+            let summary: DatasetSummary = match args.scenario.load()? {
+                Loaded::Blocks { .. } => generate(&args.config(), &args.out, true),
+                Loaded::Pddl(scn) => pddl::generate(&scn, &args.config(), &args.out, true),
+            }
+            .with_context(|| format!("generating into {}", args.out.display()))?;
             let mut text = format!(
                 "wrote {} instances ({} steps, {} images) to {} in {:.1} s\n",
                 summary.instances,
@@ -94,8 +137,11 @@ pub fn run(cmd: &DatasetCmd) -> anyhow::Result<i32> {
             output::print(&text)?;
             Ok(0)
         }
-        DatasetCmd::Check { dir } => {
-            let report = check(dir)?;
+        DatasetCmd::Check { dir, scenario } => {
+            let report: CheckReport = match dataset_scenario(dir, scenario)? {
+                Loaded::Blocks { tasks, .. } => check_with_tasks(dir, &tasks)?,
+                Loaded::Pddl(scn) => pddl::check(dir, &scn)?,
+            };
             let mut text = String::new();
             for p in &report.problems {
                 writeln!(text, "{p}")?;
@@ -112,9 +158,15 @@ pub fn run(cmd: &DatasetCmd) -> anyhow::Result<i32> {
             output::print(&text)?;
             Ok(if report.ok() { 0 } else { 1 })
         }
-        DatasetCmd::Stats { dir, json } => {
-            let ds = Dataset::load(dir)?;
-            let stats = Stats::of(&ds);
+        DatasetCmd::Stats {
+            dir,
+            json,
+            scenario,
+        } => {
+            let stats = match dataset_scenario(dir, scenario)? {
+                Loaded::Blocks { tasks, .. } => Stats::of(&Dataset::load_with_tasks(dir, tasks)?),
+                Loaded::Pddl(scn) => PddlDataset::load(dir, &scn)?.stats(&scn),
+            };
             let text = if *json {
                 serde_json::to_string_pretty(&stats)? + "\n"
             } else {

@@ -18,6 +18,7 @@ mod model_cmd;
 mod output;
 mod plan_cmd;
 mod render_cmd;
+mod scenario_arg;
 mod serve_cmd;
 mod signals;
 mod sim_cmd;

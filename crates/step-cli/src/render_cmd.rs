@@ -1,16 +1,21 @@
-//! `step render --state S.json --out I.png`: draw an abstract state as the camera would
-//! see it (thin glue over `step_sim::render`; blocks are laid out canonically).
+//! `step render --state S.json --out I.png [--scenario NAME|DIR]`: draw a state as the
+//! scenario's renderer sees it (thin glue over `step_sim::render` for the block world,
+//! blocks laid out canonically, and `step_sim::stacks` for a scenario that selects it).
 
 use std::path::PathBuf;
 
 use anyhow::anyhow;
 use step_sim::render::{RenderOptions, render_state_png};
+use step_sim::stacks::StacksError;
 use step_world::State;
+
+use crate::scenario_arg::{Loaded, ScenarioArg};
 
 /// `step render` flags.
 #[derive(Debug, Clone, clap::Args)]
 pub struct RenderArgs {
-    /// The state as SPEC JSON (`{"block 1": {...}, ..., "block 5": {...}}`).
+    /// The state as SPEC JSON (`{"block 1": {...}, ..., "block 5": {...}}`), or in the
+    /// scenario's view JSON form with `--scenario`.
     #[arg(long)]
     pub state: PathBuf,
     /// Where to write the PNG.
@@ -22,6 +27,9 @@ pub struct RenderArgs {
     /// Image height in pixels.
     #[arg(long, default_value_t = 480)]
     pub height: u32,
+    /// The scenario whose renderer draws the state.
+    #[command(flatten)]
+    pub scenario: ScenarioArg,
 }
 
 /// Render the state file to the PNG file; `Ok(0)` on success. Every error is one line
@@ -30,6 +38,9 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<i32> {
     let path = args.state.display();
     let text = step_io::read_text(&args.state, step_io::Kind::State)
         .map_err(|e| anyhow!("cannot read state file {e}"))?;
+    if let Loaded::Pddl(scn) = args.scenario.load()? {
+        return run_pddl(args, &scn, &text);
+    }
     let state = State::from_json(&text).map_err(|e| anyhow!("{path}: {e}"))?;
     state.validate().map_err(|e| anyhow!("{path}: {e}"))?;
     let opts = RenderOptions {
@@ -41,6 +52,34 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<i32> {
         step_sim::render::RenderError::BadSize { .. } => anyhow!("--width/--height: {e}"),
         e => anyhow!("{path}: {e}"),
     })?;
+    std::fs::write(&args.out, png)
+        .map_err(|e| anyhow!("cannot write {}: {e}", args.out.display()))?;
+    Ok(0)
+}
+
+/// Render a state of a PDDL scenario: read through the view (legal, canonical), drawn
+/// from its visible keys by the scenario's renderer.
+fn run_pddl(args: &RenderArgs, scn: &step_pddl::PddlScenario, text: &str) -> anyhow::Result<i32> {
+    let path = args.state.display();
+    let json: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| anyhow!("{path}: bad state JSON: {e}"))?;
+    let (_, shown) = scn
+        .state_from_json(&json)
+        .map_err(|e| anyhow!("{path}: {e}"))?;
+    let renderer = step_sim::dataset::pddl::renderer(scn)?;
+    let boxes = step_sim::dataset::pddl::boxes(scn, &renderer)?;
+    let opts = RenderOptions {
+        width: args.width,
+        height: args.height,
+    };
+    let png = renderer
+        .render_png(&scn.view.to_json(&shown, false), &boxes, &opts)
+        .map_err(|e| match e {
+            StacksError::Render(step_sim::render::RenderError::BadSize { .. }) => {
+                anyhow!("--width/--height: {e}")
+            }
+            e => anyhow!("{path}: {e}"),
+        })?;
     std::fs::write(&args.out, png)
         .map_err(|e| anyhow!("cannot write {}: {e}", args.out.display()))?;
     Ok(0)
@@ -58,6 +97,7 @@ mod tests {
             out: dir.join("i.png"),
             width: 320,
             height: 240,
+            scenario: ScenarioArg::default(),
         }
     }
 

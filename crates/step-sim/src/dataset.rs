@@ -35,7 +35,7 @@ mod generate;
 pub mod pddl;
 mod stats;
 
-pub use check::{CheckReport, Problem, check};
+pub use check::{CheckReport, Problem, check, check_with_tasks};
 pub use generate::{
     DatasetSummary, GenerateConfig, MAX_ATTEMPTS, generate, instance_id, instance_seed,
 };
