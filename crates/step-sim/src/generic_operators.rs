@@ -32,10 +32,13 @@
 //! that finds no plan stops with [`OperatorError::Stuck`]).
 //!
 //! **Starts** ([`scrambled_start`]): a seeded random walk of one-arm steps from the
-//! problem's `:init`, twice as long as there are interchangeable objects; the start is the
-//! walk's last state that agrees with `:init` on every fluent atom naming no
-//! interchangeable object (the arms' own atoms, `(handempty)` in Blocksworld: every arm
-//! is back as it was). `:init` itself qualifies, so a start always exists.
+//! problem's `:init`; the start is the walk's first state, after at least twice as many
+//! steps as there are interchangeable objects, that agrees with `:init` on every fluent
+//! atom naming no interchangeable object (the arms' own atoms, `(handempty)` in
+//! Blocksworld: every arm is back as it was) and is far enough from the task's goal
+//! (datasets ask for `d_T` of at least the task file's `min_goal_distance`, and at least
+//! 1). The walk goes on for at most eight times that many steps; then its last such
+//! state, or `:init` itself, so a start always exists.
 //!
 //! Every recorded step is applied with [`StateView::apply`] from the recorded state with
 //! the recorded ground actions before it is kept; all loops are bounded.
@@ -115,8 +118,17 @@ fn one_arm_steps(
         .collect()
 }
 
-/// A start for an instance: a seeded random walk from `:init` (see the module docs).
-pub fn scrambled_start<R: Rng + ?Sized>(world: &World, view: &StateView, rng: &mut R) -> State {
+/// A start for an instance: a seeded random walk from `:init` (see the module docs),
+/// taken at its first state after `2 ×` the interchangeable objects' count of steps where
+/// every arm is as at `:init` and that `far` accepts (a start already at the goal would
+/// make an instance without steps); walking on for up to `8 ×` that count, then the last
+/// such state, or `:init` itself when none is.
+pub fn scrambled_start<R: Rng + ?Sized>(
+    world: &World,
+    view: &StateView,
+    rng: &mut R,
+    far: &dyn Fn(&State) -> bool,
+) -> State {
     let init = world.initial_state().clone();
     let objects: usize = view
         .classes
@@ -126,14 +138,17 @@ pub fn scrambled_start<R: Rng + ?Sized>(world: &World, view: &StateView, rng: &m
         .sum();
     let mut s = init.clone();
     let mut start = init.clone();
-    for _ in 0..objects * 2 {
+    for k in 1..=objects * 8 {
         let next = one_arm_steps(world, view, &s);
         let Some((_, _, n)) = next.choose(rng) else {
             break;
         };
         s = n.clone();
-        if arms_as_in(world, view, &init, &s) {
+        if arms_as_in(world, view, &init, &s) && far(&s) {
             start = s.clone();
+            if k >= objects * 2 {
+                break;
+            }
         }
     }
     start
@@ -490,7 +505,7 @@ mod tests {
         for op in operators(19) {
             for (g, goal) in goals.iter().enumerate() {
                 let mut rng = ChaCha8Rng::seed_from_u64(op.index as u64 * 7 + g as u64);
-                let start = scrambled_start(&world, &view, &mut rng);
+                let start = scrambled_start(&world, &view, &mut rng, &|_| true);
                 let ep = op
                     .perform_pddl(&world, &view, goal, &start, &mut rng)
                     .unwrap();
@@ -514,7 +529,7 @@ mod tests {
         let op = Operator::new(5);
         let run = |seed: u64| {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let start = scrambled_start(&world, &view, &mut rng);
+            let start = scrambled_start(&world, &view, &mut rng, &|_| true);
             op.perform_pddl(&world, &view, &goal, &start, &mut rng)
                 .unwrap()
         };
@@ -556,7 +571,7 @@ mod tests {
         };
         for seed in 0..6 {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let start = scrambled_start(&world, &view, &mut rng);
+            let start = scrambled_start(&world, &view, &mut rng, &|_| true);
             let ep = with(0, 0)
                 .perform_pddl(&world, &view, &goal, &start, &mut rng)
                 .unwrap();
@@ -567,7 +582,7 @@ mod tests {
                 "seed {seed}"
             );
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let start = scrambled_start(&world, &view, &mut rng);
+            let start = scrambled_start(&world, &view, &mut rng, &|_| true);
             let ep = with(100, 0)
                 .perform_pddl(&world, &view, &goal, &start, &mut rng)
                 .unwrap();
@@ -585,7 +600,7 @@ mod tests {
         let mut starts = std::collections::BTreeSet::new();
         for seed in 0..10 {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let s = scrambled_start(&world, &view, &mut rng);
+            let s = scrambled_start(&world, &view, &mut rng, &|_| true);
             let handempty = world
                 .atom_of(world.domain().predicate("handempty").unwrap(), &[])
                 .unwrap();

@@ -18,7 +18,9 @@
 //!
 //! [`generate`] records the instances with the [`crate::generic_operators`] (instance
 //! `i` builds task `i mod tasks`, operator `i mod operators`, the block world's seeding:
-//! [`super::instance_seed`]), in parallel, written in index order: same seed, same bytes.
+//! [`super::instance_seed`]; a start at `d_T` of at least the task file's
+//! `min_goal_distance`, and at least 1, from the goal), in parallel, written in index
+//! order: same seed, same bytes.
 //! [`check`] replays every step with the engine ([`StateView::apply`]), compares each next
 //! state with the recorded one, recomputes every `Tp`, checks the last state against the
 //! task's goal up to relabeling (`d_T = 0`), decodes every image, and checks the counts.
@@ -190,11 +192,22 @@ fn build_instance(
         operator: op.id.clone(),
         message,
     };
+    // A start must be as far from the goal as the task file asks, and not at it.
+    let min_d = scn.tasks.min_goal_distance.unwrap_or(1).max(1);
+    let far = |s: &State| {
+        scn.view
+            .of_state(&scn.world, s)
+            .is_ok_and(|v| task.view_goal.distance(&scn.view, &v) >= min_d)
+    };
     let mut last = String::new();
     let mut found = None;
     for attempt in 0..MAX_ATTEMPTS {
         let mut rng = ChaCha8Rng::seed_from_u64(instance_seed(config.seed, index, attempt));
-        let start = scrambled_start(&scn.world, &scn.view, &mut rng);
+        let start = scrambled_start(&scn.world, &scn.view, &mut rng, &far);
+        if !far(&start) {
+            last = "the start is already at the goal".into();
+            continue;
+        }
         match op.perform_pddl(&scn.world, &scn.view, &task.view_goal, &start, &mut rng) {
             Ok(ep) => {
                 found = Some(ep);
@@ -1073,6 +1086,12 @@ mod tests {
         assert_eq!(stats.example_pool + stats.evaluated, 12);
         assert_eq!(stats.both_arms_pct, 0.0);
         assert!(stats.length.unwrap().min > 0);
+        // Every start is as far from its goal as the task file asks.
+        let min_d = scn.tasks.min_goal_distance.unwrap();
+        for inst in &ds.instances {
+            let goal = &scn.tasks.get(&inst.task).unwrap().view_goal;
+            assert!(goal.distance(&scn.view, &inst.states[0]) >= min_d, "{}", inst.id);
+        }
     }
 
     fn rewrite(dir: &Path, line: usize, f: impl Fn(&mut Value)) {
