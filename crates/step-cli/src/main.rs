@@ -12,6 +12,7 @@ use clap::{Parser, Subcommand};
 mod bench_cmd;
 mod dataset_cmd;
 mod domain_cmd;
+mod domain_pddl;
 mod eval_cmd;
 mod logging;
 mod model_cmd;

@@ -1,7 +1,10 @@
-//! `--scenario NAME|DIR`: the flag that picks a scenario, shared by the commands that take
-//! one. A built-in name (a folder under `scenarios/`, embedded in the binary) or a
-//! scenario folder on disk (see `step_pddl::scenario`). Without the flag the scenario is
-//! the built-in `blocks`, exactly as before the flag existed.
+//! `--scenario NAME|DIR`: the one flag that picks a scenario, shared by the commands that
+//! take one.
+//!
+//! A built-in name (every folder under `scenarios/`, embedded in the binary) or a scenario
+//! folder on disk (an argument with a `/`, or an existing directory): see
+//! `step_pddl::scenario`. Without the flag the scenario is the built-in `blocks`, exactly
+//! as before the flag existed (its tasks from `step_world::TaskSet::builtin`).
 
 use anyhow::Result;
 use clap::Args;
@@ -24,7 +27,8 @@ pub struct ScenarioArg {
 pub enum Loaded {
     /// The block world in Rust (engine `blocks`): its folder and its tasks.
     Blocks {
-        /// The folder and manifest.
+        /// The folder and manifest (its prompts and renderer, for the commands that
+        /// render or prompt).
         #[allow(dead_code)]
         dir: Box<ScenarioDir>,
         /// The tasks.
@@ -35,7 +39,8 @@ pub enum Loaded {
 }
 
 impl ScenarioArg {
-    /// The scenario's folder and manifest (the built-in `blocks` by default).
+    /// The scenario's folder and manifest. The default is the built-in, even when the
+    /// working folder has a `blocks` directory.
     pub fn dir(&self) -> Result<ScenarioDir> {
         let source = match &self.scenario {
             Some(arg) => Source::find(arg)?,
@@ -49,8 +54,9 @@ impl ScenarioArg {
     /// Load the scenario: the block world's tasks, or the whole PDDL scenario.
     pub fn load(&self) -> Result<Loaded> {
         if self.scenario.is_none() {
+            let dir = self.dir()?;
             return Ok(Loaded::Blocks {
-                dir: Box::new(self.dir()?),
+                dir: Box::new(dir),
                 tasks: TaskSet::builtin()?,
             });
         }
