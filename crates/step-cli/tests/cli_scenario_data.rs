@@ -248,3 +248,96 @@ fn render_draws_a_blocksworld_state_and_names_a_bad_one() {
     let e = text(&out.stderr);
     assert!(e.contains("s.json") && e.contains("block a"), "{e}");
 }
+
+/// Copy `scenarios/blocksworld` into `to`, editing its manifest with `f`.
+fn own_scenario(to: &Path, f: impl Fn(&mut Value)) {
+    let from = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/blocksworld");
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(&from).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_file() {
+            std::fs::copy(&p, to.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    let m = to.join("scenario.json");
+    let mut v: Value = serde_json::from_str(&std::fs::read_to_string(&m).unwrap()).unwrap();
+    f(&mut v);
+    std::fs::write(&m, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+}
+
+#[test]
+fn a_teams_own_scenario_folder_generates_and_an_unknown_renderer_is_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scn = tmp.path().join("cell");
+    own_scenario(&scn, |_| {});
+    let ds = tmp.path().join("ds");
+    let out = step(&[
+        "dataset",
+        "generate",
+        "--scenario",
+        scn.to_str().unwrap(),
+        "--instances",
+        "5",
+        "--no-images",
+        "--out",
+        ds.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    // check finds the scenario by its folder.
+    let out = step(&[
+        "dataset",
+        "check",
+        ds.to_str().unwrap(),
+        "--scenario",
+        scn.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+
+    let bad = tmp.path().join("bad");
+    own_scenario(&bad, |v| v["renderer"] = json!({"name": "voxels"}));
+    let state = tmp.path().join("s.json");
+    std::fs::write(
+        &state,
+        json!({"block a": {"location": "table"}, "block b": {"location": "table"},
+            "block c": {"location": "table"}, "block d": {"location": "table"},
+            "block e": {"location": "table"}})
+        .to_string(),
+    )
+    .unwrap();
+    let out = step(&[
+        "render",
+        "--scenario",
+        bad.to_str().unwrap(),
+        "--state",
+        state.to_str().unwrap(),
+        "--out",
+        tmp.path().join("i.png").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let e = text(&out.stderr);
+    assert!(
+        e.contains("scenario.json") && e.contains("renderer.name") && e.contains("voxels"),
+        "{e}"
+    );
+    let out = step(&[
+        "dataset",
+        "generate",
+        "--scenario",
+        bad.to_str().unwrap(),
+        "--instances",
+        "2",
+        "--out",
+        tmp.path().join("ds2").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out.stderr).contains("renderer.name"),
+        "{}",
+        text(&out.stderr)
+    );
+}

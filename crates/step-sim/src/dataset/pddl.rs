@@ -1090,7 +1090,11 @@ mod tests {
         let min_d = scn.tasks.min_goal_distance.unwrap();
         for inst in &ds.instances {
             let goal = &scn.tasks.get(&inst.task).unwrap().view_goal;
-            assert!(goal.distance(&scn.view, &inst.states[0]) >= min_d, "{}", inst.id);
+            assert!(
+                goal.distance(&scn.view, &inst.states[0]) >= min_d,
+                "{}",
+                inst.id
+            );
         }
     }
 
