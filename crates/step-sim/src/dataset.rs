@@ -6,7 +6,9 @@
 //! everything downstream. The format is documented in `docs/DATASET.md`:
 //!
 //! * `dataset.json` — the format tag, how it was made (generator, version, seed), counts,
-//!   the operators with their styles, the example pool, the task list, the image size;
+//!   the operators with their styles, the example pool, the task list, the image size, and
+//!   the scenario (absent: the block world, [`BLOCKS_SCENARIO`]; a PDDL scenario's datasets
+//!   are made, read and checked by [`pddl`]);
 //! * `instances.jsonl` — one instance a line: `id`, `operator`, `task`, `operator_errors`,
 //!   `actions` (`A_1..A_n`), `params` (assistance parameters of each step), `states`
 //!   (`S_0..S_n`: blocks, arms, poses), `possible_tasks` (`Tp_0..Tp_n`), `images`

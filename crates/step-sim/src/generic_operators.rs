@@ -7,7 +7,7 @@
 //! has none of that vocabulary, so these operators work from the engine alone: its steps
 //! ([`step_pddl::search::step_successors`]) and its optimal planner
 //! ([`step_pddl::search::plan`]). The same 19 [`Operator`]s with the same
-//! [`OperatorStyle`]s (`docs/DATASET.md`) record the instances; a style's rates mean here:
+//! [`OperatorStyle`](crate::operators::OperatorStyle)s (`docs/DATASET.md`) record the instances; a style's rates mean here:
 //!
 //! | style | generic meaning |
 //! | --- | --- |

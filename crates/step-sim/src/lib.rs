@@ -11,7 +11,8 @@
 //! * [`operators`] — 19 simulated teleoperators with documented styles and real errors;
 //! * [`generic_operators`] — the same operators for any PDDL scenario, planning with the
 //!   generic engine, with the error styles that are generic;
-//! * [`dataset`] — generate, load, check and summarise datasets (`docs/DATASET.md`);
+//! * [`dataset`] — generate, load, check and summarise datasets (`docs/DATASET.md`), of the
+//!   block world and ([`dataset::pddl`]) of any PDDL scenario;
 //! * [`outdir`] — output directories and files built aside and renamed into place, so an
 //!   interrupted command leaves nothing in the way of the next.
 pub mod dataset;
