@@ -88,15 +88,18 @@ impl GenerateArgs {
 }
 
 /// The scenario a dataset is read with: `--scenario` if given (it must be the one
-/// `dataset.json` names), else the one `dataset.json` names.
+/// `dataset.json` names), else the one `dataset.json` names. A `dataset.json` that cannot
+/// be read names none: the block world's check then reports what is wrong with it, as it
+/// always has.
 fn dataset_scenario(dir: &std::path::Path, arg: &ScenarioArg) -> anyhow::Result<Loaded> {
-    let recorded = step_sim::dataset::scenario_of(dir)?;
-    let arg = match &arg.scenario {
-        Some(_) => arg.clone(),
+    let recorded = step_sim::dataset::scenario_of(dir).ok();
+    let arg = match (&arg.scenario, &recorded) {
+        (Some(_), _) => arg.clone(),
         // The block world's datasets load exactly as before scenarios existed.
-        None if recorded == DEFAULT_SCENARIO => ScenarioArg::default(),
-        None => ScenarioArg {
-            scenario: Some(recorded.clone()),
+        (None, None) => ScenarioArg::default(),
+        (None, Some(r)) if r == DEFAULT_SCENARIO => ScenarioArg::default(),
+        (None, Some(r)) => ScenarioArg {
+            scenario: Some(r.clone()),
         },
     };
     let loaded = arg.load()?;
@@ -104,7 +107,9 @@ fn dataset_scenario(dir: &std::path::Path, arg: &ScenarioArg) -> anyhow::Result<
         Loaded::Blocks { dir, .. } => dir.manifest.name.clone(),
         Loaded::Pddl(scn) => scn.manifest().name.clone(),
     };
-    if name != recorded {
+    if let Some(recorded) = recorded
+        && name != recorded
+    {
         bail!(
             "{}: the dataset is of scenario `{recorded}`, but --scenario gives `{name}`",
             dir.join(step_sim::dataset::META_FILE).display()

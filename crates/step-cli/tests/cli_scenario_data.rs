@@ -341,3 +341,47 @@ fn a_teams_own_scenario_folder_generates_and_an_unknown_renderer_is_named() {
         text(&out.stderr)
     );
 }
+
+#[test]
+fn a_block_world_dataset_checks_as_before_even_with_a_broken_dataset_json() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("blocks");
+    let out = step(&[
+        "dataset",
+        "generate",
+        "--instances",
+        "2",
+        "--no-images",
+        "--out",
+        ds.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let meta: Value =
+        serde_json::from_str(&std::fs::read_to_string(ds.join("dataset.json")).unwrap()).unwrap();
+    assert!(
+        meta.get("scenario").is_none(),
+        "the block world's dataset.json is unchanged"
+    );
+    let out = step(&["dataset", "check", ds.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stdout));
+    // Read with another scenario: refused, naming both.
+    let out = step(&[
+        "dataset",
+        "check",
+        ds.to_str().unwrap(),
+        "--scenario",
+        "blocksworld",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let e = text(&out.stderr);
+    assert!(e.contains("`blocks`") && e.contains("`blocksworld`"), "{e}");
+    // A broken dataset.json is a problem the check reports (exit 1), not a refusal.
+    std::fs::write(ds.join("dataset.json"), "{").unwrap();
+    let out = step(&["dataset", "check", ds.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stdout).contains("dataset.json"),
+        "{}",
+        text(&out.stdout)
+    );
+}
