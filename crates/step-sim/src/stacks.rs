@@ -1033,6 +1033,55 @@ mod tests {
         assert!(dark > 4, "label strokes across the middle of box b: {dark}");
     }
 
+    proptest::proptest! {
+        /// Any scene of stacks and a held box, written as a view state, reads back as
+        /// itself, and draws an image of the requested size.
+        #[test]
+        fn scenes_read_back_from_their_view_json(
+            order in proptest::sample::subsequence((0..6usize).collect::<Vec<_>>(), 1..=6),
+            cuts in proptest::collection::vec(proptest::bool::ANY, 6),
+            held in proptest::bool::ANY,
+        ) {
+            let labels: Vec<String> = (0..6).map(|i| ((b'a' + i as u8) as char).to_string()).collect();
+            let mut objs: Vec<usize> = order.clone();
+            let held_box = if held { objs.pop() } else { None };
+            // Split the rest into stacks at the cuts.
+            let mut stacks: Vec<Vec<usize>> = Vec::new();
+            for (k, o) in objs.iter().enumerate() {
+                match stacks.last_mut() {
+                    Some(col) if !cuts[k] => col.push(*o),
+                    _ => stacks.push(vec![*o]),
+                }
+            }
+            let mut json = serde_json::Map::new();
+            for col in &stacks {
+                for (k, o) in col.iter().enumerate() {
+                    let loc = if k == 0 { "table".to_string() } else { format!("block {}", labels[col[k - 1]]) };
+                    json.insert(format!("block {}", labels[*o]), json!({"location": loc}));
+                }
+            }
+            if let Some(h) = held_box {
+                json.insert(format!("block {}", labels[h]), json!({"location": "gripper"}));
+            }
+            let present: Vec<&str> = order.iter().map(|o| labels[*o].as_str()).collect();
+            let mut sorted = present.clone();
+            sorted.sort();
+            let view = boxes(&sorted, &["Arm"]);
+            let scene = scene_of(&Value::Object(json), &spec(), &view).unwrap();
+            // Stacks come in the order of their bottom boxes in the view.
+            let mut want: Vec<Vec<String>> = stacks
+                .iter()
+                .map(|c| c.iter().map(|o| labels[*o].clone()).collect())
+                .collect();
+            want.sort_by_key(|c| c[0].clone());
+            proptest::prop_assert_eq!(&scene.stacks, &want);
+            proptest::prop_assert_eq!(scene.arms[0].holds.clone(), held_box.map(|h| labels[h].clone()));
+            let opts = RenderOptions { width: 160, height: 120 };
+            let img = decode(&render_stacks_png(&scene, &opts).unwrap());
+            proptest::prop_assert_eq!((img.0, img.1), (160, 120));
+        }
+    }
+
     #[test]
     fn the_box_size_depends_on_the_count_not_the_state() {
         let opts = RenderOptions::default();
