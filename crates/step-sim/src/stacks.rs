@@ -1033,6 +1033,36 @@ mod tests {
         assert!(dark > 4, "label strokes across the middle of box b: {dark}");
     }
 
+    #[test]
+    fn a_two_arm_view_gives_the_boxes_and_named_arms() {
+        let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+        let world = step_pddl::World::load(
+            &data.join("hands-domain.pddl"),
+            &data.join("hands-problem.pddl"),
+        )
+        .unwrap();
+        let view = step_pddl::StateView::load(&data.join("hands-view.json"), &world).unwrap();
+        let vb = ViewBoxes::of_view(&view, "block").unwrap();
+        assert_eq!(vb.arms, ["Left", "Right"]);
+        assert_eq!(vb.boxes.len(), 4);
+        assert_eq!(vb.boxes[0].key, "block a");
+        assert_eq!(vb.boxes[0].label, "a");
+        let e = ViewBoxes::of_view(&view, "plank").unwrap_err().to_string();
+        assert!(e.contains("renderer.class") && e.contains("block"), "{e}");
+        let mut sp = spec();
+        sp.held = "{} gripper".into();
+        let s = json!({"block a": {"location": "right gripper"}, "block b": {"location": "table"},
+            "block c": {"location": "block b"}, "block d": {"location": "left gripper"}});
+        let scene = scene_of(&s, &sp, &vb).unwrap();
+        assert_eq!(scene.arms[0].holds.as_deref(), Some("d"));
+        assert_eq!(scene.arms[1].holds.as_deref(), Some("a"));
+        assert_eq!(scene.stacks, vec![vec!["b".to_string(), "c".to_string()]]);
+        let png = Renderer::Stacks(sp)
+            .render_png(&s, &vb, &RenderOptions::default())
+            .unwrap();
+        assert_eq!(decode(&png).0, 640);
+    }
+
     proptest::proptest! {
         /// Any scene of stacks and a held box, written as a view state, reads back as
         /// itself, and draws an image of the requested size.
