@@ -7,14 +7,15 @@
 //! has none of that vocabulary, so these operators work from the engine alone: its steps
 //! ([`step_pddl::search::step_successors`]) and its optimal planner
 //! ([`step_pddl::search::plan`]). The same 19 [`Operator`]s with the same
-//! [`OperatorStyle`](crate::operators::OperatorStyle)s (`docs/DATASET.md`) record the instances; a style's rates mean here:
+//! [`OperatorStyle`](crate::operators::OperatorStyle)s (`docs/DATASET.md`) record the
+//! instances; a style's rates mean here:
 //!
 //! | style | generic meaning |
 //! | --- | --- |
 //! | relabeling | the goal is built under a random permutation of the interchangeable objects ([`ViewGoal::relabelings`]), so instances of one task differ |
 //! | order | at every step the operator takes one of the steps that keep it on *some* optimal plan, at random, not the planner's first: many construction orders |
-//! | `left_share_pct` | with two arms or more, how often the first arm is preferred among those optimal steps in which one arm acts |
-//! | `parallel_pct` | how often an optimal step in which several arms act is taken at once; otherwise it is split into one-arm steps (one arm acts, the others idle), each checked |
+//! | `parallel_pct` | with two arms or more, how often the operator takes one of the optimal steps (several arms acting at once where they can); otherwise it acts with one arm, taking alone an arm action of some optimal step while the others idle |
+//! | `left_share_pct` | acting with one arm, how often the first arm (the block world's left) is preferred |
 //! | `idle_pct` | hesitation: the chance (half of it, as in the block world) of a step in which every arm idles before a step, if the scenario has an idle action |
 //! | `error_pct` | the chance per step of a teleoperation error (at most one at each distance to the goal, each closer than the last, so an operator always finishes): a wrong but executable one-arm step, one that leaves every optimal plan; then, half the time, it is **undone** (the operator plans back to the state before it and then goes on) and otherwise the operator makes a **detour** (it replans to the goal from where it is) |
 //!
