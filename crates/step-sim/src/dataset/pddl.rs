@@ -667,9 +667,34 @@ impl PddlDataset {
         })
     }
 
+    /// Is `inst` in the in-context example pool?
+    pub fn is_example(&self, inst: &PddlInstance) -> bool {
+        self.meta.example_pool.operators.contains(&inst.operator)
+    }
+
+    /// The in-context example pool, in file order.
+    pub fn example_pool(&self) -> impl Iterator<Item = &PddlInstance> {
+        self.instances.iter().filter(|i| self.is_example(i))
+    }
+
+    /// The evaluated instances (all but the example pool), in file order.
+    pub fn evaluated(&self) -> impl Iterator<Item = &PddlInstance> {
+        self.instances.iter().filter(|i| !self.is_example(i))
+    }
+
+    /// The instance with this id.
+    pub fn get(&self, id: &str) -> Option<&PddlInstance> {
+        self.instances.iter().find(|i| i.id == id)
+    }
+
+    /// The full path of `I_k` of `inst`, if the dataset has images.
+    pub fn image_path(&self, inst: &PddlInstance, k: usize) -> Option<PathBuf> {
+        inst.images.get(k).map(|p| self.dir.join(p))
+    }
+
     /// The numbers `step dataset stats` prints.
     pub fn stats(&self, scn: &PddlScenario) -> Stats {
-        let is_example = |i: &PddlInstance| self.meta.example_pool.operators.contains(&i.operator);
+        let is_example = |i: &PddlInstance| self.is_example(i);
         let lengths: Vec<u64> = self
             .instances
             .iter()
@@ -1081,6 +1106,14 @@ mod tests {
         }
 
         let ds = PddlDataset::load(&a, &scn).unwrap();
+        assert_eq!(ds.example_pool().count() + ds.evaluated().count(), 12);
+        assert!(
+            ds.example_pool()
+                .all(|i| ["op00", "op01", "op02", "op03"].contains(&i.operator.as_str()))
+        );
+        let inst = ds.get("0004").unwrap();
+        let img = ds.image_path(inst, 1).unwrap();
+        assert!(img.ends_with("images/0004/1.png") && img.is_file());
         let stats = ds.stats(&scn);
         assert_eq!(stats.instances, 12);
         assert_eq!(stats.example_pool + stats.evaluated, 12);
