@@ -563,7 +563,8 @@ pub struct StacksLayout {
 }
 
 /// Lay `scene` out in an image of `opts`' size. The box side depends only on the box
-/// count and the image: a tower of every box but one fits under a held one.
+/// count and the image: a tower of every box but one fits under a held one, and a tower
+/// of every box under an empty gripper's jaws, each with a gap.
 pub fn layout(scene: &StacksScene, opts: &RenderOptions) -> StacksLayout {
     let (w, h) = (opts.width as f32, opts.height as f32);
     let u = (w / 640.0).min(h / 480.0);
@@ -571,9 +572,11 @@ pub fn layout(scene: &StacksScene, opts: &RenderOptions) -> StacksLayout {
     let palm = (h * 0.2).round();
     let n = scene.box_count().max(1) as f32;
     let columns = (scene.stacks.len().max(scene.box_count())).max(1) as f32;
-    let room = table_top - palm - 8.0 * u;
+    // Room for a tower of every box under an empty gripper's jaws, or of all but one
+    // under a held box, with a clear gap either way.
+    let room = table_top - palm - 20.0 * u;
     let size = (72.0 * u)
-        .min(room / n)
+        .min(room / (n + JAW))
         .min(w * 0.9 / (columns * 1.4))
         .floor()
         .max(4.0);
@@ -617,6 +620,9 @@ pub fn layout(scene: &StacksScene, opts: &RenderOptions) -> StacksLayout {
         grippers,
     }
 }
+
+/// How far a gripper's jaws reach below its palm, in box sides.
+pub const JAW: f32 = 0.6;
 
 const BACKGROUND: [u8; 3] = [228, 231, 236];
 const TABLE: [u8; 3] = [150, 158, 150];
@@ -752,8 +758,8 @@ pub fn render_stacks_rgba(
             palm_h,
             STEEL,
         );
-        fill_rect(&mut p, g.x - half, g.palm, jaw, l.size * 0.6, STEEL);
-        fill_rect(&mut p, g.x + half - jaw, g.palm, jaw, l.size * 0.6, STEEL);
+        fill_rect(&mut p, g.x - half, g.palm, jaw, l.size * JAW, STEEL);
+        fill_rect(&mut p, g.x + half - jaw, g.palm, jaw, l.size * JAW, STEEL);
         if l.grippers.len() > 1 && !g.name.is_empty() {
             // The name beside the rod, left-aligned, within the gap to the next arm.
             let cap = (14.0 * u).max(6.0);
@@ -1131,13 +1137,26 @@ mod tests {
         };
         let (a, b) = (layout(&flat, &opts), layout(&tall, &opts));
         assert_eq!(a.size, b.size);
-        // The tower's top stays under the held box.
+        // The tower's top stays under the held box, with a gap.
+        let palm = b.grippers[0].palm;
         let top = b
             .boxes
             .iter()
+            .filter(|x| x.held_by.is_none())
             .map(|x| x.y)
-            .filter(|y| *y > b.grippers[0].palm)
             .fold(f32::MAX, f32::min);
-        assert!(top >= b.grippers[0].palm + b.size, "{top}");
+        assert!(top > palm + b.size + 4.0, "{top}");
+        // A tower of all five under an empty gripper stays clear of its jaws.
+        let five = StacksScene {
+            stacks: vec![(0..5).map(|i| i.to_string()).collect()],
+            arms: vec![ArmHold {
+                name: String::new(),
+                holds: None,
+            }],
+        };
+        let c = layout(&five, &opts);
+        assert_eq!(c.size, a.size);
+        let top = c.boxes.iter().map(|x| x.y).fold(f32::MAX, f32::min);
+        assert!(top > c.grippers[0].palm + c.size * JAW + 4.0, "{top}");
     }
 }

@@ -33,3 +33,22 @@ fn regenerate_docs_images() {
     let png = render_png(&start, Arms::default(), &opts).unwrap();
     std::fs::write(docs.join("start-0000.png"), png).unwrap();
 }
+
+/// The Blocksworld scenario's goals as the `stacks` renderer draws them
+/// (`docs/images/bw-goal-*.png`), for `docs/DATASET.md`'s "A PDDL scenario's dataset".
+#[test]
+#[ignore = "writes docs/images; run on purpose"]
+fn regenerate_blocksworld_images() {
+    let docs = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../docs/images");
+    std::fs::create_dir_all(&docs).unwrap();
+    let scn = step_pddl::PddlScenario::find("blocksworld").unwrap();
+    let renderer = step_sim::dataset::pddl::renderer(&scn).unwrap();
+    let boxes = step_sim::dataset::pddl::boxes(&scn, &renderer).unwrap();
+    let opts = RenderOptions::default();
+    for t in &scn.tasks.tasks {
+        let png = renderer
+            .render_png(&scn.view.to_json(&t.goal, false), &boxes, &opts)
+            .unwrap();
+        std::fs::write(docs.join(format!("bw-goal-{}.png", slug(&t.name))), png).unwrap();
+    }
+}
