@@ -277,7 +277,7 @@ fn build_instance(
     })
 }
 
-fn progress_bar(n: usize, progress: bool) -> ProgressBar {
+pub(crate) fn progress_bar(n: usize, progress: bool) -> ProgressBar {
     let target = if progress && std::io::stderr().is_terminal() {
         ProgressDrawTarget::stderr()
     } else {

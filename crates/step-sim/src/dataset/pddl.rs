@@ -25,11 +25,10 @@
 //! state with the recorded one, recomputes every `Tp`, checks the last state against the
 //! task's goal up to relabeling (`d_T = 0`), decodes every image, and checks the counts.
 
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressDrawTarget};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -39,7 +38,9 @@ use step_pddl::{ActionId, PddlScenario, PddlTask, State, StateView, Step, ViewSt
 
 use super::check::{LineSummary, check_meta, check_png, problem};
 use super::format::{dataset_dir, line_id, lines, parse_meta_of, read_text};
-use super::generate::{DatasetSummary, GenerateConfig, MAX_ATTEMPTS, instance_id, instance_seed};
+use super::generate::{
+    DatasetSummary, GenerateConfig, MAX_ATTEMPTS, instance_id, instance_seed, progress_bar,
+};
 use super::{
     CheckReport, Counts, DatasetError, DatasetMeta, Distribution, EXAMPLE_POOL_RULE, ExamplePool,
     FORMAT, GeneratorInfo, INSTANCES_FILE, ImageSize, META_FILE, OperatorInfo, Problem, Stats,
@@ -311,12 +312,7 @@ pub fn generate(
     let staged = Staged::begin(out, is_dataset)?;
     let dir = staged.path().to_path_buf();
     let ops = operators(config.operators);
-    let target = if progress && std::io::stderr().is_terminal() {
-        ProgressDrawTarget::stderr()
-    } else {
-        ProgressDrawTarget::hidden()
-    };
-    let bar = ProgressBar::with_draw_target(Some(config.instances as u64), target);
+    let bar = progress_bar(config.instances, progress);
     let built: Result<Vec<PddlInstance>, DatasetError> = (0..config.instances)
         .into_par_iter()
         .map(|i| {
