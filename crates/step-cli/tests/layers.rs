@@ -4,7 +4,8 @@
 //! the workspace. `step-pddl` sits at the world layer beside `step-world` and depends on
 //! no workspace crate but `step-io` (its cross-check uses `step-world` and `step-sim` as
 //! dev-dependencies only). `step-scenario`, the scenario boundary, sits above both worlds
-//! and below everything that plans, simulates or evaluates.
+//! and below everything that plans, simulates or evaluates; `step-sim` draws and simulates
+//! every scenario, so it may use both worlds.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 

@@ -6,7 +6,9 @@
 //! everything downstream. The format is documented in `docs/DATASET.md`:
 //!
 //! * `dataset.json` — the format tag, how it was made (generator, version, seed), counts,
-//!   the operators with their styles, the example pool, the task list, the image size;
+//!   the operators with their styles, the example pool, the task list, the image size, and
+//!   the scenario (absent: the block world, [`BLOCKS_SCENARIO`]; a PDDL scenario's datasets
+//!   are made, read and checked by [`pddl`]);
 //! * `instances.jsonl` — one instance a line: `id`, `operator`, `task`, `operator_errors`,
 //!   `actions` (`A_1..A_n`), `params` (assistance parameters of each step), `states`
 //!   (`S_0..S_n`: blocks, arms, poses), `possible_tasks` (`Tp_0..Tp_n`), `images`
@@ -32,9 +34,10 @@ use crate::operators::OperatorStyle;
 mod check;
 mod format;
 mod generate;
+pub mod pddl;
 mod stats;
 
-pub use check::{CheckReport, Problem, check};
+pub use check::{CheckReport, Problem, check, check_with_tasks};
 pub use generate::{
     DatasetSummary, GenerateConfig, MAX_ATTEMPTS, generate, instance_id, instance_seed,
 };
@@ -233,6 +236,29 @@ pub struct DatasetMeta {
     /// Size of every image; absent when there are no images.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub image_size: Option<ImageSize>,
+    /// The scenario the dataset is of (`blocksworld`); absent means the block world
+    /// ([`BLOCKS_SCENARIO`]), so datasets written before scenarios load unchanged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scenario: Option<String>,
+}
+
+/// The scenario of a dataset whose `dataset.json` names none: the block world.
+pub const BLOCKS_SCENARIO: &str = "blocks";
+
+impl DatasetMeta {
+    /// The scenario's name ([`BLOCKS_SCENARIO`] when `dataset.json` names none).
+    pub fn scenario_name(&self) -> &str {
+        self.scenario.as_deref().unwrap_or(BLOCKS_SCENARIO)
+    }
+}
+
+/// The scenario a dataset directory is of, from its `dataset.json` (`scenario`, absent:
+/// [`BLOCKS_SCENARIO`]), read before anything else so a command can load the scenario
+/// that checks the rest.
+pub fn scenario_of(dir: &Path) -> Result<String, DatasetError> {
+    format::dataset_dir(dir)?;
+    let text = format::read_text(dir, META_FILE, step_io::Kind::DatasetMeta)?;
+    format::meta_scenario(&text).map_err(|e| e.in_dir(dir))
 }
 
 /// One recorded instance: a task built by an operator from a start layout.
