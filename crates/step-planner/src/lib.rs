@@ -42,7 +42,7 @@
 //! `Planner`, `PlanResult` as before. A scenario written as data plans with
 //! `Planner::llm_in(model, recorder, selection, Arc::new(scenario), pool, config)` and
 //! `Planner::oracle_in(..)`, with its own prompt templates (`tests/blocksworld.rs`).
-//! The simulated model [`SimModel`] still answers block-world prompts only.
+//! The simulated model [`SimModel`] is generic too (`Planner::sim_in`).
 
 mod config;
 mod error;
