@@ -15,7 +15,10 @@ use step_llm::{
 use step_pddl::search::SearchOptions;
 use step_pddl::{PddlScenario, Step, ViewState};
 use step_planner::sim::{NOT_UNDERSTOOD, NOTHING_TO_DO, SceneIndex, SimModel, SimProfile};
-use step_planner::{Example, ExamplePool, HandOver, Method, PipelineConfig, Planner, SIM_LABEL};
+use step_planner::{
+    Example, ExamplePool, HandOver, Method, PipelineConfig, Planner, Propagation, SIM_LABEL,
+    StateEstimation, StateText,
+};
 use step_scenario::{PddlWorld, Scenario};
 
 const METHODS: [Method; 4] = [
@@ -322,4 +325,60 @@ async fn blocksworld_answers_do_not_depend_on_the_hidden_truth() {
         transcripts[0].1, transcripts[1].1,
         "identical hand-overs, other plans"
     );
+}
+
+#[tokio::test]
+async fn every_query_form_is_read_and_answered_in_blocksworld() {
+    let w = world();
+    let all = plans(&w);
+    let cases = cases(&w);
+    let forms = [
+        (Propagation::Fused, StateText::Json, StateEstimation::Chain),
+        (
+            Propagation::Batched,
+            StateText::Compact,
+            StateEstimation::Chain,
+        ),
+        (
+            Propagation::RuleGuided,
+            StateText::Json,
+            StateEstimation::OneCall,
+        ),
+        (
+            Propagation::TwoStep,
+            StateText::Compact,
+            StateEstimation::OneCall,
+        ),
+    ];
+    for (propagation, state_text, state_estimation) in forms {
+        let p = Planner::sim_in(
+            7,
+            SimProfile::perfect(),
+            Arc::new(index_of(&w, &all)),
+            Recorder::new(),
+            Arc::clone(&w),
+            Arc::new(pool(&w)),
+            PipelineConfig {
+                propagation,
+                state_text,
+                state_estimation,
+                ..PipelineConfig::default()
+            },
+        )
+        .unwrap();
+        let mut closer = 0;
+        for c in &cases {
+            let r = p.run(Method::Step, &c.hand_over).await.unwrap();
+            let form = format!("{propagation:?} {state_text:?} {state_estimation:?}");
+            assert!(r.failures.is_empty(), "{form}: {:?}", r.failures);
+            assert_eq!(r.state.as_ref(), Some(&c.state), "{form}");
+            assert!(
+                r.flags.is_empty(),
+                "{form}: a propagated state no outcome reaches"
+            );
+            let before = w.goal_distance(w.find_task(&c.task).unwrap(), &c.state);
+            closer += usize::from(executed_distance(&w, c, &r.steps) < before);
+        }
+        assert!(2 * closer > cases.len(), "{propagation:?}: {closer}");
+    }
 }
