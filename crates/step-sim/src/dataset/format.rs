@@ -248,7 +248,13 @@ pub(crate) fn parse_meta_of(
 type FieldError = (String, String);
 
 fn fe(field: impl Into<String>, message: impl Into<String>) -> FieldError {
-    (field.into(), message.into())
+    // A parser's message may echo a key or value with a line break in it (serde's
+    // "unknown field `\n`"): escaped, so the error stays one line.
+    let message: String = message.into();
+    (
+        field.into(),
+        step_world::text::visible(&message).into_owned(),
+    )
 }
 
 const INSTANCE_FIELDS: [&str; 9] = [
