@@ -3,6 +3,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -37,22 +39,8 @@ fn own_folder() -> (tempfile::TempDir, PathBuf) {
     let tmp = tempfile::tempdir().unwrap();
     let dst = tmp.path().join("my-cell");
     std::fs::create_dir_all(&dst).unwrap();
-    copy_tree(&src, &dst);
+    common::copy_tree(&src, &dst);
     (tmp, dst)
-}
-
-/// Copies the files of `src` into `dst`, and its folders (the prompts), recursively.
-fn copy_tree(src: &Path, dst: &Path) {
-    std::fs::create_dir_all(dst).unwrap();
-    for e in std::fs::read_dir(src).unwrap() {
-        let p = e.unwrap().path();
-        let to = dst.join(p.file_name().unwrap());
-        if p.is_dir() {
-            copy_tree(&p, &to);
-        } else if p.is_file() {
-            std::fs::copy(&p, to).unwrap();
-        }
-    }
 }
 
 const TASKS: [&str; 5] = [

@@ -4,6 +4,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod common;
+
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -252,13 +254,7 @@ fn render_draws_a_blocksworld_state_and_names_a_bad_one() {
 /// Copy `scenarios/blocksworld` into `to`, editing its manifest with `f`.
 fn own_scenario(to: &Path, f: impl Fn(&mut Value)) {
     let from = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/blocksworld");
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(&from).unwrap() {
-        let p = e.unwrap().path();
-        if p.is_file() {
-            std::fs::copy(&p, to.join(p.file_name().unwrap())).unwrap();
-        }
-    }
+    common::copy_tree(&from, to);
     let m = to.join("scenario.json");
     let mut v: Value = serde_json::from_str(&std::fs::read_to_string(&m).unwrap()).unwrap();
     f(&mut v);

@@ -1,0 +1,19 @@
+//! Fixtures shared by the CLI tests.
+#![allow(dead_code, clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::Path;
+
+/// Copies the files of `src` into `dst`, and its folders (a scenario's prompts),
+/// recursively: a team's own copy of a scenario folder.
+pub fn copy_tree(src: &Path, dst: &Path) {
+    std::fs::create_dir_all(dst).unwrap();
+    for e in std::fs::read_dir(src).unwrap() {
+        let p = e.unwrap().path();
+        let to = dst.join(p.file_name().unwrap());
+        if p.is_dir() {
+            copy_tree(&p, &to);
+        } else if p.is_file() {
+            std::fs::copy(&p, to).unwrap();
+        }
+    }
+}
