@@ -329,28 +329,69 @@ pub fn generate(
     bar.finish_and_clear();
     let instances = built?;
 
+    let names: Vec<&str> = tasks.tasks.iter().map(|t| t.name.as_str()).collect();
+    write_dataset(
+        Generated {
+            staged,
+            out,
+            started,
+            config,
+            ops: &ops,
+            task_names: &names,
+            scenario: None,
+        },
+        &instances,
+        |inst| serde_json::to_string(&InstanceOut::from_instance(inst)),
+        |inst| (inst.task.as_str(), inst.len(), inst.images.len()),
+    )
+}
+
+/// A generated dataset's frame: where it is staged, how it was made, for which tasks
+/// and scenario (`None`: the block world's, which `dataset.json` leaves unnamed).
+pub(crate) struct Generated<'a> {
+    pub(crate) staged: Staged,
+    pub(crate) out: &'a Path,
+    pub(crate) started: Instant,
+    pub(crate) config: &'a GenerateConfig,
+    pub(crate) ops: &'a [Operator],
+    pub(crate) task_names: &'a [&'a str],
+    pub(crate) scenario: Option<String>,
+}
+
+/// Writes `instances.jsonl` (`line` of each instance) and `dataset.json` (counts from
+/// `count`: each instance's task, steps and images) into the staged directory, renames
+/// it into place and returns the summary: the one writer of the block world's and
+/// every PDDL scenario's generator, so their files cannot drift apart.
+pub(crate) fn write_dataset<I>(
+    g: Generated<'_>,
+    instances: &[I],
+    line: impl Fn(&I) -> Result<String, serde_json::Error>,
+    count: impl Fn(&I) -> (&str, usize, usize),
+) -> Result<DatasetSummary, DatasetError> {
+    let dir = g.staged.path().to_path_buf();
     let path = dir.join(INSTANCES_FILE);
     let file = std::fs::File::create(&path).map_err(|e| DatasetError::io(&path, e))?;
     let mut w = std::io::BufWriter::new(file);
-    for inst in &instances {
-        let line = serde_json::to_string(&InstanceOut::from_instance(inst))
-            .map_err(|e| DatasetError::io(&path, e))?;
-        writeln!(w, "{line}").map_err(|e| DatasetError::io(&path, e))?;
+    for inst in instances {
+        let text = line(inst).map_err(|e| DatasetError::io(&path, e))?;
+        writeln!(w, "{text}").map_err(|e| DatasetError::io(&path, e))?;
     }
     w.flush().map_err(|e| DatasetError::io(&path, e))?;
+    drop(w);
 
-    let per_task: Vec<(String, usize)> = tasks
-        .tasks
+    let per_task: Vec<(String, usize)> = g
+        .task_names
         .iter()
         .map(|t| {
             (
-                t.name.clone(),
-                instances.iter().filter(|i| i.task == t.name).count(),
+                (*t).to_string(),
+                instances.iter().filter(|i| count(i).0 == *t).count(),
             )
         })
         .collect();
-    let steps: usize = instances.iter().map(Instance::len).sum();
-    let images: usize = instances.iter().map(|i| i.images.len()).sum();
+    let steps: usize = instances.iter().map(|i| count(i).1).sum();
+    let images: usize = instances.iter().map(|i| count(i).2).sum();
+    let (config, ops) = (g.config, g.ops);
     let meta = DatasetMeta {
         format: FORMAT.into(),
         generator: Some(GeneratorInfo {
@@ -392,22 +433,21 @@ pub fn generate(
             width: config.width,
             height: config.height,
         }),
-        scenario: None,
+        scenario: g.scenario,
     };
     let meta_path = dir.join(META_FILE);
     let mut text =
         serde_json::to_string_pretty(&meta).map_err(|e| DatasetError::io(&meta_path, e))?;
     text.push('\n');
     std::fs::write(&meta_path, text).map_err(|e| DatasetError::io(&meta_path, e))?;
-    drop(w);
-    staged.commit()?;
+    g.staged.commit()?;
     Ok(DatasetSummary {
-        dir: out.to_path_buf(),
+        dir: g.out.to_path_buf(),
         instances: instances.len(),
         steps,
         images,
         per_task,
-        seconds: started.elapsed().as_secs_f64(),
+        seconds: g.started.elapsed().as_secs_f64(),
     })
 }
 

@@ -25,7 +25,6 @@
 //! state with the recorded one, recomputes every `Tp`, checks the last state against the
 //! task's goal up to relabeling (`d_T = 0`), decodes every image, and checks the counts.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -39,12 +38,12 @@ use step_pddl::{ActionId, PddlScenario, PddlTask, State, StateView, Step, ViewSt
 use super::check::{LineSummary, check_meta, check_png, problem};
 use super::format::{dataset_dir, line_id, lines, parse_meta_of, read_text};
 use super::generate::{
-    DatasetSummary, GenerateConfig, MAX_ATTEMPTS, instance_id, instance_seed, progress_bar,
+    DatasetSummary, GenerateConfig, Generated, MAX_ATTEMPTS, instance_id, instance_seed,
+    progress_bar, write_dataset,
 };
 use super::{
-    CheckReport, Counts, DatasetError, DatasetMeta, Distribution, EXAMPLE_POOL_RULE, ExamplePool,
-    FORMAT, GeneratorInfo, INSTANCES_FILE, ImageSize, META_FILE, OperatorInfo, Problem, Stats,
-    TaskCount,
+    CheckReport, DatasetError, DatasetMeta, Distribution, INSTANCES_FILE, ImageSize, META_FILE,
+    Problem, Stats,
 };
 use crate::generic_operators::scrambled_start;
 use crate::operators::{Operator, operators};
@@ -324,87 +323,21 @@ pub fn generate(
     bar.finish_and_clear();
     let instances = built?;
 
-    let path = dir.join(INSTANCES_FILE);
-    let file = std::fs::File::create(&path).map_err(|e| DatasetError::io(&path, e))?;
-    let mut w = std::io::BufWriter::new(file);
-    for inst in &instances {
-        let line = serde_json::to_string(&instance_out(scn, inst))
-            .map_err(|e| DatasetError::io(&path, e))?;
-        writeln!(w, "{line}").map_err(|e| DatasetError::io(&path, e))?;
-    }
-    w.flush().map_err(|e| DatasetError::io(&path, e))?;
-    drop(w);
-
-    let per_task: Vec<(String, usize)> = scn
-        .tasks
-        .tasks
-        .iter()
-        .map(|t| {
-            (
-                t.name.clone(),
-                instances.iter().filter(|i| i.task == t.name).count(),
-            )
-        })
-        .collect();
-    let steps: usize = instances.iter().map(|i| i.actions.len()).sum();
-    let images: usize = instances.iter().map(|i| i.images.len()).sum();
-    let meta = DatasetMeta {
-        format: FORMAT.into(),
-        generator: Some(GeneratorInfo {
-            name: env!("CARGO_PKG_NAME").into(),
-            version: env!("CARGO_PKG_VERSION").into(),
-            seed: config.seed,
-        }),
-        counts: Some(Counts {
-            instances: instances.len(),
-            operators: ops.len(),
-            steps,
-            images,
-        }),
-        tasks: per_task
-            .iter()
-            .map(|(name, n)| TaskCount {
-                name: name.clone(),
-                instances: *n,
-            })
-            .collect(),
-        operators: ops
-            .iter()
-            .map(|o| OperatorInfo {
-                id: o.id.clone(),
-                description: Some(o.style.describe()),
-                style: Some(o.style),
-            })
-            .collect(),
-        example_pool: ExamplePool {
-            rule: EXAMPLE_POOL_RULE
-                .replace("`example_operators`", &config.example_operators.to_string()),
-            operators: ops
-                .iter()
-                .take(config.example_operators)
-                .map(|o| o.id.clone())
-                .collect(),
+    let names = scn.tasks.names();
+    write_dataset(
+        Generated {
+            staged,
+            out,
+            started,
+            config,
+            ops: &ops,
+            task_names: &names,
+            scenario: Some(name(scn).to_string()),
         },
-        image_size: config.images.then_some(ImageSize {
-            width: config.width,
-            height: config.height,
-        }),
-        scenario: Some(name(scn).to_string()),
-    };
-    let meta_path = dir.join(META_FILE);
-    let mut text =
-        serde_json::to_string_pretty(&meta).map_err(|e| DatasetError::io(&meta_path, e))?;
-    text.push('\n');
-    std::fs::write(&meta_path, text).map_err(|e| DatasetError::io(&meta_path, e))?;
-    staged.commit()?;
-    Ok(DatasetSummary {
-        dir: out.to_path_buf(),
-        instances: instances.len(),
-        steps,
-        images,
-        per_task,
-        seconds: started.elapsed().as_secs_f64(),
-    })
+        &instances,
+        |inst| serde_json::to_string(&instance_out(scn, inst)),
+        |inst| (inst.task.as_str(), inst.actions.len(), inst.images.len()),
+    )
 }
 
 /// A field error of one line: (field, message).
