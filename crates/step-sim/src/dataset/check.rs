@@ -348,7 +348,7 @@ fn check_instance(
 
 /// The step a field refers to: `actions[i]` and `params[i]` are step `i + 1`; `states[k]`,
 /// `possible_tasks[k]` and `images[k]` are step `k`.
-fn step_of_field(field: &str) -> Option<usize> {
+pub(crate) fn step_of_field(field: &str) -> Option<usize> {
     let (name, rest) = field.split_once('[')?;
     let index: usize = rest.split_once(']')?.0.parse().ok()?;
     match name {

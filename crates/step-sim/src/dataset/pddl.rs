@@ -35,7 +35,7 @@ use serde::Serialize;
 use serde_json::{Map, Value};
 use step_pddl::{ActionId, PddlScenario, PddlTask, State, StateView, Step, ViewState, tokens};
 
-use super::check::{LineSummary, check_meta, check_png, problem};
+use super::check::{LineSummary, check_meta, check_png, problem, step_of_field};
 use super::format::{dataset_dir, line_id, lines, parse_meta_of, read_text};
 use super::generate::{
     DatasetSummary, GenerateConfig, Generated, MAX_ATTEMPTS, instance_id, instance_seed,
@@ -884,14 +884,7 @@ pub fn check(dir: &Path, scn: &PddlScenario) -> Result<CheckReport, DatasetError
             Err((field, message)) => {
                 unreadable += 1;
                 let label = line_id(raw).unwrap_or_else(|| format!("{INSTANCES_FILE}:{line}"));
-                let step = field.split_once('[').and_then(|(name, rest)| {
-                    let i: usize = rest.split_once(']')?.0.parse().ok()?;
-                    match name {
-                        "actions" | "params" => Some(i + 1),
-                        "states" | "images" => Some(i),
-                        _ => None,
-                    }
-                });
+                let step = step_of_field(&field);
                 report.problems.push(problem(
                     &label,
                     step,
