@@ -14,6 +14,10 @@ pub struct BenchLatencyArgs {
     /// Hand-overs to time (the first evaluated instances of the dataset).
     #[arg(long, default_value_t = 6)]
     pub instances: usize,
+    /// The scenario to generate the dataset of, or that --dataset is of (default: the
+    /// block world, or the one the dataset's dataset.json names).
+    #[command(flatten)]
+    pub scenario: crate::scenario_arg::ScenarioArg,
     /// Timed hand-overs in flight at once (each is timed on its own; they mostly wait on
     /// the latency model's sleeps).
     #[arg(long, default_value_t = 64)]
@@ -95,6 +99,7 @@ pub fn run_latency_cmd(a: &BenchLatencyArgs) -> Result<i32> {
         completion: a.completion,
         seed: a.seed,
         dataset: a.dataset.clone(),
+        scenario: a.scenario.scenario.clone(),
         latency: latency_profile(a),
         rollouts: a.rollouts,
         modes: chosen_modes(&a.modes)?,

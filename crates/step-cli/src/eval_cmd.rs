@@ -11,6 +11,8 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use step_eval::EvalError;
+
+use crate::scenario_arg::ScenarioArg;
 use step_eval::demo::{DEMO_INSTANCES, run_demo as demo};
 use step_eval::report::write_report;
 use step_eval::run::{EvalConfig, RunSummary, Stop};
@@ -22,6 +24,9 @@ pub struct EvalArgs {
     /// The dataset directory.
     #[arg(long)]
     pub dataset: PathBuf,
+    /// The scenario the dataset is of (default: the one its dataset.json names).
+    #[command(flatten)]
+    pub scenario: ScenarioArg,
     /// The run directory (created; an existing run with the same configuration resumes).
     #[arg(long)]
     pub out: PathBuf,
@@ -128,6 +133,9 @@ pub struct DemoArgs {
     /// No progress bars and no report text: print only the report's path.
     #[arg(long)]
     pub quiet: bool,
+    /// The scenario to demonstrate (default: the block world).
+    #[command(flatten)]
+    pub scenario: ScenarioArg,
 }
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
@@ -213,6 +221,7 @@ impl EvalArgs {
     /// The library configuration.
     pub fn to_config(&self) -> EvalConfig {
         EvalConfig {
+            scenario: self.scenario.scenario.clone(),
             methods: self.methods.clone(),
             completions: self.completion.clone(),
             models: self.model.clone(),
@@ -297,7 +306,13 @@ pub fn run_report(a: &ReportArgs) -> anyhow::Result<i32> {
 /// `step demo`: generate, evaluate, report; prints the report (with `--quiet`, only its
 /// path).
 pub fn run_demo(a: &DemoArgs) -> anyhow::Result<i32> {
-    let s = runtime()?.block_on(demo(&a.out, a.instances, a.seed, !a.quiet))?;
+    let s = runtime()?.block_on(demo(
+        &a.out,
+        a.instances,
+        a.seed,
+        !a.quiet,
+        a.scenario.scenario.as_deref(),
+    ))?;
     for w in &s.report.warnings {
         eprintln!("warning: {w}");
     }

@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use step_eval::recorded::Recordings;
 use step_llm::{
     CacheMode, CachedModel, ChatModel, OpenAiClient, Recorder, ResponseCache, Selection,
     StepConfig, process_env,
@@ -14,6 +15,7 @@ use step_planner::{
     ExamplePool, HandOver, Method, PlanResult, Planner, Propagation, SceneIndex, Schedule,
     SimProfile, StateEstimation, StateText,
 };
+use step_scenario::Blocks;
 use step_sim::dataset::Dataset;
 use step_world::{State, StepAction, TaskSet};
 
@@ -222,9 +224,9 @@ struct Truth {
 
 type Loaded = (HandOver, Option<Truth>, Arc<ExamplePool>);
 
-fn load_dataset(dir: &Path) -> Result<Dataset> {
+fn load_dataset(dir: &Path) -> Result<Recordings<Blocks>> {
     // The dataset's errors name their file (`DIR/instances.jsonl:3: ...`).
-    Ok(Dataset::load(dir)?)
+    Ok(Recordings::from_blocks(Dataset::load(dir)?))
 }
 
 /// The simulated model's scene index: the images of `--scenes`, else of `--dataset`.

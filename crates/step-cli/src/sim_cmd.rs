@@ -11,7 +11,6 @@ use std::sync::Arc;
 use anyhow::{Context, Result};
 use step_llm::serve::{ModelServer, ServeOptions};
 use step_planner::{SimModel, SimProfile};
-use step_sim::dataset::Dataset;
 
 /// `step sim serve`.
 #[derive(clap::Args, Debug, Clone)]
@@ -29,15 +28,19 @@ pub struct SimServeArgs {
 
 /// Serves until Ctrl-C (or SIGTERM); returns the exit code.
 pub fn run_serve(a: &SimServeArgs) -> Result<i32> {
-    let ds = Dataset::load(&a.scenes)?;
-    let scenes = step_eval::handover::scene_index(&ds)?;
-    let images = scenes.len();
-    let model = Arc::new(SimModel::new(
-        a.seed,
-        SimProfile::default(),
-        Arc::new(ds.tasks.clone()),
-        Arc::new(scenes),
-    ));
+    // The scenario is the one the dataset's dataset.json names.
+    let ds = step_eval::recorded::open(&a.scenes, None)?;
+    let (model, images): (Arc<dyn step_llm::ChatModel>, usize) = step_eval::with_recordings!(ds, ds => {
+        let scenes = step_eval::handover::scene_index(&ds)?;
+        let images = scenes.len();
+        let model = SimModel::in_scenario(
+            a.seed,
+            SimProfile::default(),
+            Arc::clone(&ds.scenario),
+            Arc::new(scenes),
+        );
+        (Arc::new(model), images)
+    });
     let id = step_llm::ChatModel::id(&*model).model;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

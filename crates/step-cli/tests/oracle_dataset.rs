@@ -20,7 +20,7 @@ fn oracle_reaches_the_goal_on_every_instance() {
         ..GenerateConfig::default()
     };
     generate(&config, tmp.path(), false).unwrap();
-    let ds = Dataset::load(tmp.path()).unwrap();
+    let ds = step_eval::recorded::Recordings::from_blocks(Dataset::load(tmp.path()).unwrap());
     let tasks = Arc::new(TaskSet::builtin().unwrap());
     let oracle = Planner::oracle(tasks.clone());
     let rt = tokio::runtime::Builder::new_current_thread()

@@ -17,7 +17,7 @@
 //!
 //! The library runs the bench and returns a [`BenchReport`]; the binary prints it.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -27,11 +27,13 @@ use step_llm::{
     critical_path_calls, summarise,
 };
 use step_planner::{
-    ExamplePool, HandOver, Method, PipelineConfig, PlanResult, Planner, Propagation, SIM_LABEL,
-    SceneIndex, Schedule, SimModel, SimProfile, StateEstimation, StateText,
+    ExamplePoolOf, HandOverOf, Method, PipelineConfig, PlanResultOf, Planner, Propagation,
+    SIM_LABEL, SceneIndex, Schedule, SimModel, SimProfile, StateEstimation, StateText,
 };
-use step_sim::dataset::{Dataset, GenerateConfig, generate};
-use step_world::TaskSet;
+use step_scenario::Scenario;
+use step_sim::dataset::GenerateConfig;
+
+use crate::recorded::{AnyScenario, Recordings};
 
 use crate::error::EvalError;
 use crate::metrics::score_plan;
@@ -49,6 +51,10 @@ pub struct BenchConfig {
     pub seed: u64,
     /// Use this dataset instead of generating one into a temporary directory.
     pub dataset: Option<PathBuf>,
+    /// The scenario (`--scenario NAME|DIR`): the one to generate the dataset of, or, with
+    /// `dataset`, the one it must be of. `None`: the block world, or the one the given
+    /// dataset's `dataset.json` names.
+    pub scenario: Option<String>,
     /// The simulated endpoint's delays.
     pub latency: LatencyProfile,
     /// Rollouts per STEP run.
@@ -73,6 +79,7 @@ impl BenchConfig {
             completion: 50,
             seed: 0,
             dataset: None,
+            scenario: None,
             latency: LatencyProfile::gpt_4o_prefill(),
             rollouts: 3,
             modes: MODES.to_vec(),
@@ -438,14 +445,13 @@ pub fn render_table(stats: &[ModeStats]) -> String {
 }
 
 /// The dataset and the hand-overs the modes run on.
-struct Inputs {
-    ds: Dataset,
-    tasks: Arc<TaskSet>,
-    pool: Arc<ExamplePool>,
+struct Inputs<S: Scenario> {
+    ds: Recordings<S>,
+    pool: Arc<ExamplePoolOf<S>>,
     /// What the simulated model sees.
-    scenes: Arc<SceneIndex>,
+    scenes: Arc<SceneIndex<S>>,
     /// (instance id, k, hand-over), in dataset order.
-    hand_overs: Vec<(String, usize, HandOver)>,
+    hand_overs: Vec<(String, usize, HandOverOf<S>)>,
 }
 
 /// A fresh directory under the system temp dir, removed on drop.
@@ -471,8 +477,11 @@ impl Drop for TempDir {
     }
 }
 
-fn load_inputs(a: &BenchConfig, dir: &Path, count: usize) -> Result<Inputs, EvalError> {
-    let ds = Dataset::load(dir)?;
+fn load_inputs<S: Scenario>(
+    a: &BenchConfig,
+    ds: Recordings<S>,
+    count: usize,
+) -> Result<Inputs<S>, EvalError> {
     let pool = crate::handover::example_pool(&ds)?;
     let mut hand_overs = Vec::new();
     for inst in ds.evaluated() {
@@ -489,11 +498,10 @@ fn load_inputs(a: &BenchConfig, dir: &Path, count: usize) -> Result<Inputs, Eval
     if hand_overs.is_empty() {
         return Err(EvalError::Config {
             field: "dataset".into(),
-            message: format!("{}: no evaluated instance to hand over", dir.display()),
+            message: format!("{}: no evaluated instance to hand over", ds.dir.display()),
         });
     }
     Ok(Inputs {
-        tasks: Arc::new(ds.tasks.clone()),
         pool: Arc::new(pool),
         scenes: Arc::new(crate::handover::scene_index(&ds)?),
         ds,
@@ -502,17 +510,17 @@ fn load_inputs(a: &BenchConfig, dir: &Path, count: usize) -> Result<Inputs, Eval
 }
 
 /// The planner of `mode` over the simulated model behind `latency`.
-fn planner(
-    inputs: &Inputs,
+fn planner<S: Scenario>(
+    inputs: &Inputs<S>,
     a: &BenchConfig,
     mode: Mode,
     latency: LatencyProfile,
     recorder: Recorder,
-) -> Result<Planner, EvalError> {
-    let sim: Arc<dyn ChatModel> = Arc::new(SimModel::new(
+) -> Result<Planner<S>, EvalError> {
+    let sim: Arc<dyn ChatModel> = Arc::new(SimModel::in_scenario(
         a.seed,
         SimProfile::default(),
-        Arc::clone(&inputs.tasks),
+        Arc::clone(&inputs.ds.scenario),
         Arc::clone(&inputs.scenes),
     ));
     let model: Arc<dyn ChatModel> = Arc::new(LatencyModel::new(sim, latency));
@@ -524,11 +532,11 @@ fn planner(
         state_estimation: mode.state_estimation,
         ..PipelineConfig::default()
     };
-    Ok(Planner::llm(
+    Ok(Planner::llm_in(
         model,
         recorder,
         Selection::MaxLogprob,
-        Arc::clone(&inputs.tasks),
+        Arc::clone(&inputs.ds.scenario),
         Arc::clone(&inputs.pool),
         config,
     )?
@@ -536,16 +544,16 @@ fn planner(
 }
 
 /// What one timed hand-over gives: its sample and its plan.
-type Timed = Result<(Sample, PlanResult), EvalError>;
+type Timed<S> = Result<(Sample, PlanResultOf<S>), EvalError>;
 
 /// One hand-over in `mode` behind `latency`: its sample and its plan.
-async fn run_one(
-    inputs: &Inputs,
+async fn run_one<S: Scenario>(
+    inputs: &Inputs<S>,
     a: &BenchConfig,
     mode: Mode,
     latency: LatencyProfile,
-    h: &HandOver,
-) -> Timed {
+    h: &HandOverOf<S>,
+) -> Timed<S> {
     let recorder = Recorder::new();
     let planner = planner(inputs, a, mode, latency, recorder.clone())?;
     let started = Instant::now();
@@ -555,13 +563,13 @@ async fn run_one(
 }
 
 /// The evaluation's metrics of `plans` (in hand-over order), averaged.
-fn quality(inputs: &Inputs, plans: &[PlanResult], seed: u64) -> Quality {
+fn quality<S: Scenario>(inputs: &Inputs<S>, plans: &[PlanResultOf<S>], seed: u64) -> Quality {
     let mut q = Quality::default();
     for ((id, k, _), plan) in inputs.hand_overs.iter().zip(plans) {
         let Some(m) = inputs
             .ds
             .get(id)
-            .and_then(|inst| score_plan(inst, *k, plan, seed, id, 5))
+            .and_then(|inst| score_plan(inputs.ds.scenario.as_ref(), inst, *k, plan, seed, id, 5))
         else {
             continue;
         };
@@ -730,7 +738,8 @@ pub async fn run_latency(a: &BenchConfig) -> Result<BenchReport, EvalError> {
                 ..GenerateConfig::default()
             };
             let started = Instant::now();
-            let made = generate(&config, &dir, a.progress)?;
+            let scenario = AnyScenario::find(a.scenario.as_deref())?;
+            let made = crate::recorded::generate(&scenario, &config, &dir, a.progress)?;
             if a.progress {
                 eprintln!(
                     "bench: generated a dataset of {} instances in {:.1} s",
@@ -742,7 +751,17 @@ pub async fn run_latency(a: &BenchConfig) -> Result<BenchReport, EvalError> {
             dir
         }
     };
-    let inputs = load_inputs(a, &dir, scored)?;
+    crate::with_recordings!(
+        crate::recorded::open(&dir, a.scenario.as_deref())?,
+        ds => bench_in(a, load_inputs(a, ds, scored)?).await
+    )
+}
+
+/// The two passes of the bench over `inputs`.
+async fn bench_in<S: Scenario>(
+    a: &BenchConfig,
+    inputs: Inputs<S>,
+) -> Result<BenchReport, EvalError> {
     let timed = a.instances.min(inputs.hand_overs.len());
     // Without delay first, one hand-over after another: the local overhead, and the
     // quality of each mode's plans.
@@ -827,7 +846,7 @@ pub async fn run_latency(a: &BenchConfig) -> Result<BenchReport, EvalError> {
                 (m, r)
             }
         });
-    let results: Vec<(usize, Timed)> = futures_util::stream::iter(jobs)
+    let results: Vec<(usize, Timed<S>)> = futures_util::stream::iter(jobs)
         .buffered(a.parallel.max(1))
         .collect()
         .await;

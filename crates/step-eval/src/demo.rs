@@ -5,15 +5,19 @@
 //! completion, and writes the report. Everything is seeded: the same size and seed give
 //! the same `results.jsonl`. The figures come from the *simulated model* and say so.
 //!
+//! `scenario` picks the scenario (`step demo --scenario NAME|DIR`; the block world by
+//! default): its dataset comes from its generator, and the run and the report are of it.
+//!
 //! Interrupted at any moment, the demo leaves nothing in the way of the next: the dataset
 //! is built aside and renamed into place ([`step_sim::outdir`]), the run resumes, and the
 //! report's files are replaced whole.
 
 use std::path::{Path, PathBuf};
 
-use step_sim::dataset::{DatasetSummary, GenerateConfig, generate};
+use step_sim::dataset::{DatasetSummary, GenerateConfig};
 
 use crate::error::EvalError;
+use crate::recorded::AnyScenario;
 use crate::report::{ReportFiles, write_report};
 use crate::run::{EvalConfig, ORACLE_MODEL, RunSummary, SIM_MODEL, run_eval};
 
@@ -60,9 +64,9 @@ pub fn demo_eval_config(dataset: PathBuf, run: PathBuf, concurrency: usize) -> E
     }
 }
 
-/// Runs the demo into `out_dir` (`dataset/`, `run/` with the report), with `instances`
-/// dataset instances and `seed` as the dataset's seed and the run's (the simulated
-/// model's and the executor's). A previous demo's run directory is reused (finished units
+/// Runs the demo of `scenario` (`None`: the block world) into `out_dir` (`dataset/`,
+/// `run/` with the report), with `instances` dataset instances and `seed` as the
+/// dataset's seed and the run's (the simulated model's and the executor's). A previous demo's run directory is reused (finished units
 /// are skipped) when the size and seed are the same; the dataset is regenerated
 /// identically.
 pub async fn run_demo(
@@ -70,11 +74,14 @@ pub async fn run_demo(
     instances: usize,
     seed: u64,
     progress: bool,
+    scenario: Option<&str>,
 ) -> Result<DemoSummary, EvalError> {
     crate::options::check_instances(instances)?;
     let ds_dir = out_dir.join("dataset");
     let run_dir = out_dir.join("run");
-    let dataset = generate(
+    let world = AnyScenario::find(scenario)?;
+    let dataset = crate::recorded::generate(
+        &world,
         &demo_dataset_config_seeded(instances, seed),
         &ds_dir,
         progress,
@@ -82,6 +89,7 @@ pub async fn run_demo(
     let config = EvalConfig {
         progress,
         seed,
+        scenario: scenario.map(str::to_string),
         ..demo_eval_config(ds_dir, run_dir.clone(), 4)
     };
     let run = run_eval(&config).await?;

@@ -36,13 +36,15 @@ use step_llm::{
     process_env, request_hash,
 };
 use step_planner::{Method, Planner, SceneIndex, SimModel, SimProfile};
+use step_scenario::Scenario;
 use tokio::task::JoinSet;
 
 use crate::error::EvalError;
 use crate::handover::{cut, example_pool, give_truth, hand_over, scene_index};
+use crate::recorded::Recordings;
 use crate::run::{
     CACHE_DB, EvalConfig, ORACLE_MODEL, RESULTS_DB, SIM_MODEL, Unit, config_difference,
-    fingerprint, load_units, unit_pipeline_config, units_to_run,
+    fingerprint, load_units, open_dataset, unit_pipeline_config, units_to_run,
 };
 
 /// The estimate for one `--model` profile.
@@ -257,7 +259,15 @@ fn todo_units(config: &EvalConfig, units: &[Unit]) -> Result<Vec<Unit>, EvalErro
 /// Estimates the calls, tokens and cost of the next `step eval` of `config` without
 /// calling any model (see the module docs).
 pub async fn dry_run(config: &EvalConfig) -> Result<DryRun, EvalError> {
-    let (ds, units) = load_units(config)?;
+    crate::with_recordings!(open_dataset(config)?, ds => dry_run_in(config, ds).await)
+}
+
+/// [`dry_run`] on the loaded dataset `ds` of scenario `S`.
+async fn dry_run_in<S: Scenario>(
+    config: &EvalConfig,
+    ds: Recordings<S>,
+) -> Result<DryRun, EvalError> {
+    let units = load_units(config, &ds)?;
     let todo = todo_units(config, &units)?;
     let is_local = |m: &str| m == SIM_MODEL || m == ORACLE_MODEL;
     let real: Vec<&String> = config.models.iter().filter(|m| !is_local(m)).collect();
@@ -284,19 +294,19 @@ pub async fn dry_run(config: &EvalConfig) -> Result<DryRun, EvalError> {
         None
     };
     let ds = Arc::new(ds);
-    let tasks = Arc::new(ds.tasks.clone());
-    let pool = Arc::new(example_pool(&ds)?);
-    let scenes: Arc<SceneIndex> = Arc::new(scene_index(&ds)?);
+    let scenario = Arc::clone(&ds.scenario);
+    let pool = Arc::new(example_pool(ds.as_ref())?);
+    let scenes: Arc<SceneIndex<S>> = Arc::new(scene_index(ds.as_ref())?);
     for name in real {
         let profile = cfg.resolve(Some(name), &process_env)?;
         let client: Arc<dyn ChatModel> =
             Arc::new(OpenAiClient::from_config(&cfg, Some(name), &process_env)?);
         let estimator = Arc::new(Estimator {
             real: client,
-            stand_in: Arc::new(SimModel::new(
+            stand_in: Arc::new(SimModel::in_scenario(
                 config.seed,
                 SimProfile::default(),
-                Arc::clone(&tasks),
+                Arc::clone(&scenario),
                 Arc::clone(&scenes),
             )),
             cache: cache.clone(),
@@ -310,7 +320,8 @@ pub async fn dry_run(config: &EvalConfig) -> Result<DryRun, EvalError> {
         loop {
             while set.len() < config.concurrency.max(1) {
                 let Some(unit) = queue.next() else { break };
-                let (ds, tasks, pool) = (Arc::clone(&ds), Arc::clone(&tasks), Arc::clone(&pool));
+                let (ds, scenario, pool) =
+                    (Arc::clone(&ds), Arc::clone(&scenario), Arc::clone(&pool));
                 let model: Arc<dyn ChatModel> = estimator.clone();
                 let (gt_task, gt_state) = (config.gt_task, config.gt_state);
                 let pipeline = unit_pipeline_config(
@@ -326,14 +337,14 @@ pub async fn dry_run(config: &EvalConfig) -> Result<DryRun, EvalError> {
                     let Some(inst) = ds.get(&unit.instance) else {
                         return Ok(());
                     };
-                    let mut h = hand_over(&ds, inst, unit.completion)?;
+                    let mut h = hand_over(ds.as_ref(), inst, unit.completion)?;
                     let k = cut(inst.len(), unit.completion);
                     give_truth(&mut h, inst, k, gt_task, gt_state);
-                    let planner = Planner::llm(
+                    let planner = Planner::llm_in(
                         model,
                         Recorder::new(),
                         Selection::MaxLogprob,
-                        tasks,
+                        scenario,
                         pool,
                         pipeline,
                     )?;

@@ -11,10 +11,11 @@
 //! of every instance, by the hash of its bytes, mapped to the state `S_i` it was
 //! rendered from.
 
-use step_planner::{Example, ExamplePool, HandOver, SceneIndex};
-use step_sim::dataset::{Dataset, Instance};
+use step_planner::{Example, ExamplePool, ExamplePoolOf, HandOver, HandOverOf, SceneIndex};
+use step_scenario::Scenario;
 
 use crate::error::EvalError;
+use crate::recorded::{Recorded, Recordings};
 
 /// Completion at which example-pool instances are cut for the in-context examples.
 pub const EXAMPLE_COMPLETION_PCT: u32 = 50;
@@ -30,7 +31,11 @@ pub fn cut(n: usize, pct: u32) -> usize {
     k.clamp(1, n - 1)
 }
 
-fn read_image(ds: &Dataset, inst: &Instance, k: usize) -> Result<Vec<u8>, EvalError> {
+fn read_image<S: Scenario>(
+    ds: &Recordings<S>,
+    inst: &Recorded<S>,
+    k: usize,
+) -> Result<Vec<u8>, EvalError> {
     let path = ds.image_path(inst, k).ok_or_else(|| EvalError::Instance {
         instance: inst.id.clone(),
         message: format!("no image I_{k}: the dataset has no images (generate it with images)"),
@@ -41,11 +46,11 @@ fn read_image(ds: &Dataset, inst: &Instance, k: usize) -> Result<Vec<u8>, EvalEr
 }
 
 /// The hand-over of `inst` at `completion_pct` %: `A_1..A_k` and `I_k`, nothing given.
-pub fn hand_over(
-    ds: &Dataset,
-    inst: &Instance,
+pub fn hand_over<S: Scenario>(
+    ds: &Recordings<S>,
+    inst: &Recorded<S>,
     completion_pct: u32,
-) -> Result<HandOver, EvalError> {
+) -> Result<HandOverOf<S>, EvalError> {
     let n = inst.len();
     if n < 2 {
         return Err(EvalError::Instance {
@@ -68,12 +73,18 @@ pub fn hand_over(
 /// current state `S_k` (`state`), for the ground-truth ablations (`--gt-task`,
 /// `--gt-state`) and the oracle. The planner uses a given value instead of estimating
 /// it; nothing else of the truth is handed over.
-pub fn give_truth(h: &mut HandOver, inst: &Instance, k: usize, task: bool, state: bool) {
+pub fn give_truth<S: Scenario>(
+    h: &mut HandOverOf<S>,
+    inst: &Recorded<S>,
+    k: usize,
+    task: bool,
+    state: bool,
+) {
     if task {
         h.given_task = Some(inst.task.clone());
     }
     if state {
-        h.given_state = inst.state(k).copied();
+        h.given_state = inst.state(k).cloned();
     }
 }
 
@@ -82,8 +93,8 @@ pub fn give_truth(h: &mut HandOver, inst: &Instance, k: usize, task: bool, state
 /// is missing or unreadable, outside the dataset, over the image caps or without a PNG
 /// header is an error naming it. Scene images are only hashed, never sent, so they are
 /// not decoded here (the hand-over image the model is sent is, in [`hand_over`]).
-pub fn scene_index(ds: &Dataset) -> Result<SceneIndex, EvalError> {
-    let mut index = SceneIndex::new();
+pub fn scene_index<S: Scenario>(ds: &Recordings<S>) -> Result<SceneIndex<S>, EvalError> {
+    let mut index = SceneIndex::<S>::default();
     for inst in &ds.instances {
         for (i, state) in inst.states.iter().enumerate() {
             let Some(path) = ds.image_path(inst, i) else {
@@ -94,7 +105,7 @@ pub fn scene_index(ds: &Dataset) -> Result<SceneIndex, EvalError> {
                 file: path.display().to_string(),
                 reason,
             })?;
-            index.insert(&png, *state);
+            index.insert(&png, state.clone());
         }
     }
     Ok(index)
@@ -103,7 +114,7 @@ pub fn scene_index(ds: &Dataset) -> Result<SceneIndex, EvalError> {
 /// The dataset's example pool as in-context examples, each cut at
 /// [`EXAMPLE_COMPLETION_PCT`] % with its image `I_k`. Instances with fewer than two steps
 /// are skipped (they cannot be cut).
-pub fn example_pool(ds: &Dataset) -> Result<ExamplePool, EvalError> {
+pub fn example_pool<S: Scenario>(ds: &Recordings<S>) -> Result<ExamplePoolOf<S>, EvalError> {
     let mut examples = Vec::new();
     for inst in ds.example_pool() {
         if inst.len() < 2 {

@@ -46,6 +46,7 @@ pub mod metrics;
 pub mod options;
 pub mod plan;
 pub mod plot;
+pub mod recorded;
 pub mod report;
 pub mod run;
 pub mod storyboard;

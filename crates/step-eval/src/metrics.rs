@@ -33,7 +33,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use step_scenario::{Blocks, Scenario};
+use step_scenario::Scenario;
 
 /// One execution of a plan from the true current state.
 #[derive(Debug, Clone, PartialEq)]
@@ -372,13 +372,14 @@ pub fn score_with_cap<S: Scenario>(
     }
 }
 
-/// Scores `plan` for dataset instance `inst` handed over after `k` steps: the truth is the
-/// instance's `S_k`, `S_n`, remaining steps and `Tp_k`. None when the instance lacks one of
-/// them (a `k` beyond its recording).
-pub fn score_plan(
-    inst: &step_sim::dataset::Instance,
+/// Scores `plan` for recorded instance `inst` of scenario `scn` handed over after `k`
+/// steps: the truth is the instance's `S_k`, `S_n`, remaining steps and `Tp_k`. None when
+/// the instance lacks one of them (a `k` beyond its recording).
+pub fn score_plan<S: Scenario>(
+    scn: &S,
+    inst: &crate::recorded::Recorded<S>,
     k: usize,
-    plan: &step_planner::PlanResult,
+    plan: &step_planner::PlanResultOf<S>,
     seed: u64,
     unit_id: &str,
     draws: u32,
@@ -395,20 +396,13 @@ pub fn score_plan(
         steps: &plan.steps,
         params: &plan.params,
     };
-    // The block world's rules do not depend on its tasks.
-    Some(score(
-        &Blocks::without_tasks(),
-        &truth,
-        &pred,
-        seed,
-        unit_id,
-        draws,
-    ))
+    Some(score(scn, &truth, &pred, seed, unit_id, draws))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use step_scenario::Blocks;
     use step_world::{ArmAction, AssistanceParams, Goal, State, StepAction, TaskSet};
 
     fn b() -> Blocks {

@@ -61,6 +61,9 @@ pub struct Table {
 pub struct Report {
     /// The run directory's name.
     pub run: String,
+    /// The scenario the run's dataset is of (`blocks` for runs made before scenarios).
+    #[serde(default = "blocks_scenario")]
+    pub scenario: String,
     /// Units in the database.
     pub units: usize,
     /// The tables, in report order.
@@ -71,6 +74,21 @@ pub struct Report {
     /// ground truth).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub notes: Vec<String>,
+}
+
+fn blocks_scenario() -> String {
+    step_sim::dataset::BLOCKS_SCENARIO.into()
+}
+
+/// The scenario of the run in `conn` (`blocks` when it records none: a run made before
+/// scenarios existed).
+pub(crate) fn run_scenario(conn: &Connection) -> String {
+    conn.query_row(
+        "SELECT value FROM run_config WHERE key = ?1",
+        [crate::run::SCENARIO_KEY],
+        |r| r.get(0),
+    )
+    .unwrap_or_else(|_| blocks_scenario())
 }
 
 /// Where the report went.
@@ -728,6 +746,7 @@ fn build(rows: &[Row], run: &str) -> Report {
     tables.push(rt);
     Report {
         run: run.into(),
+        scenario: blocks_scenario(),
         units: rows.len(),
         tables,
         plots: plots(rows).into_iter().map(|(f, _)| f).collect(),
@@ -875,8 +894,9 @@ pub fn to_html_with(r: &Report, storyboards: &crate::storyboard::ReportStoryboar
     );
     let _ = writeln!(
         s,
-        "<h1>STEP evaluation report</h1>\n<p>Run <code>{}</code>, {} units. Missing values (—) are units without the estimate, never zeros.</p>",
+        "<h1>STEP evaluation report</h1>\n<p>Run <code>{}</code> on scenario <code>{}</code>, {} units. Missing values (—) are units without the estimate, never zeros.</p>",
         html_escape(&r.run),
+        html_escape(&r.scenario),
         r.units
     );
     for n in &r.notes {
@@ -1013,9 +1033,10 @@ pub fn to_markdown(r: &Report) -> String {
     let _ = writeln!(s, "# STEP evaluation report\n");
     let _ = writeln!(
         s,
-        "Run `{}`, {} units. Missing values (—) are units without the estimate, never zeros; \
-         *Stage fail.* counts units with a failed stage, *Errors* units whose planner run failed.\n",
-        r.run, r.units
+        "Run `{}` on scenario `{}`, {} units. Missing values (—) are units without the estimate, \
+         never zeros; *Stage fail.* counts units with a failed stage, *Errors* units whose \
+         planner run failed.\n",
+        r.run, r.scenario, r.units
     );
     for n in &r.notes {
         let _ = writeln!(s, "**{n}**\n");
@@ -1063,6 +1084,7 @@ pub fn build_report(run_dir: &Path) -> Result<Report, EvalError> {
         |n| n.to_string_lossy().into_owned(),
     );
     let mut report = build(&rows, &name);
+    report.scenario = run_scenario(&conn);
     report.notes = config_notes(&conn);
     let sampled = rows
         .iter()

@@ -60,17 +60,17 @@ use step_llm::{
     Selection, StepConfig, insert_calls, process_env, summarise,
 };
 use step_planner::{
-    ExamplePool, FailureKind, Method, ORACLE_LABEL, PipelineConfig, PlanResult, Planner,
+    ExamplePoolOf, FailureKind, Method, ORACLE_LABEL, PipelineConfig, PlanResultOf, Planner,
     PlannerError, Propagation, SIM_LABEL, SceneIndex, Schedule, SimProfile, StateEstimation,
     StateText,
 };
-use step_sim::dataset::{Dataset, Instance};
-use step_world::TaskSet;
+use step_scenario::Scenario;
 use tokio::task::JoinSet;
 
 use crate::error::EvalError;
 use crate::handover::{cut, example_pool, give_truth, hand_over, scene_index};
 use crate::metrics::{UnitMetrics, score_plan};
+use crate::recorded::{AnyRecordings, Recorded, Recordings};
 
 /// Name of the results database in a run directory.
 pub const RESULTS_DB: &str = "results.sqlite";
@@ -88,6 +88,9 @@ pub const ORACLE_MODEL: &str = "oracle";
 pub struct EvalConfig {
     /// The dataset directory.
     pub dataset: PathBuf,
+    /// The scenario (`--scenario NAME|DIR`); `None`: the one the dataset's
+    /// `dataset.json` names. Given, it must be that one.
+    pub scenario: Option<String>,
     /// The run directory.
     pub out: PathBuf,
     /// `baseline`, `step`.
@@ -139,6 +142,7 @@ impl EvalConfig {
     pub fn new(dataset: PathBuf, out: PathBuf) -> Self {
         EvalConfig {
             dataset,
+            scenario: None,
             out,
             methods: vec!["baseline".into(), "step".into()],
             completions: vec![30, 50, 70, 90],
@@ -294,16 +298,20 @@ pub struct Unit {
 /// The instances of a run: all evaluated ones, or a seeded sample of `n` covering every
 /// task (round-robin over tasks in task-file order, each task's instances shuffled),
 /// returned in file order.
-pub fn select_instances(ds: &Dataset, sample: Option<usize>, seed: u64) -> Vec<&Instance> {
-    let all: Vec<&Instance> = ds.evaluated().collect();
+pub fn select_instances<S: Scenario>(
+    ds: &Recordings<S>,
+    sample: Option<usize>,
+    seed: u64,
+) -> Vec<&Recorded<S>> {
+    let all: Vec<&Recorded<S>> = ds.evaluated().collect();
     let Some(n) = sample else { return all };
     if n >= all.len() {
         return all;
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut per_task: Vec<Vec<usize>> = ds
-        .tasks
-        .names()
+        .scenario
+        .task_names()
         .iter()
         .map(|t| {
             let mut v: Vec<usize> = (0..all.len())
@@ -331,7 +339,7 @@ pub fn select_instances(ds: &Dataset, sample: Option<usize>, seed: u64) -> Vec<&
 }
 
 /// The units of a configuration, in run order.
-pub fn plan_units(config: &EvalConfig, instances: &[&Instance]) -> Vec<Unit> {
+pub fn plan_units<S: Scenario>(config: &EvalConfig, instances: &[&Recorded<S>]) -> Vec<Unit> {
     let mut out = Vec::new();
     let mut push = |model: &str, inst: &str, completion: u32, method: &str, rollouts: u32| {
         let idx = out.len();
@@ -528,12 +536,11 @@ type Models = BTreeMap<String, (Arc<dyn ChatModel>, String)>;
 pub const SIM_HTTP_LABEL: &str = "simulated model (over HTTP)";
 
 /// Everything the units share.
-struct Ctx {
-    ds: Dataset,
-    tasks: Arc<TaskSet>,
-    pool: Arc<ExamplePool>,
+struct Ctx<S: Scenario> {
+    ds: Recordings<S>,
+    pool: Arc<ExamplePoolOf<S>>,
     /// What the simulated model sees: the dataset's images (empty unless `sim` runs).
-    scenes: Arc<SceneIndex>,
+    scenes: Arc<SceneIndex<S>>,
     models: Models,
     prices: PriceTable,
     seed: u64,
@@ -552,13 +559,13 @@ struct Ctx {
 }
 
 /// What one unit produced.
-struct Outcome {
+struct Outcome<S: Scenario> {
     unit: Unit,
     label: String,
     task: String,
     k: usize,
     n: usize,
-    plan: Result<PlanResult, String>,
+    plan: Result<PlanResultOf<S>, String>,
     metrics: Option<UnitMetrics>,
     seconds: f64,
     records: Vec<step_llm::CallRecord>,
@@ -566,14 +573,14 @@ struct Outcome {
     call_error: Option<String>,
 }
 
-impl Outcome {
+impl<S: Scenario> Outcome<S> {
     /// A unit that has not produced anything (yet).
-    fn empty(ctx: &Ctx, unit: Unit) -> Self {
+    fn empty(ctx: &Ctx<S>, unit: Unit) -> Self {
         let inst = ctx.ds.get(&unit.instance);
         Outcome {
             task: inst.map(|i| i.task.clone()).unwrap_or_default(),
             k: inst.map_or(0, |i| cut(i.len(), unit.completion)),
-            n: inst.map_or(0, Instance::len),
+            n: inst.map_or(0, Recorded::len),
             label: model_label(ctx, &unit.model),
             unit,
             plan: Err(String::new()),
@@ -586,7 +593,7 @@ impl Outcome {
 }
 
 /// The first failed model call of a plan, as `stage: error`.
-fn call_failure(plan: &PlanResult) -> Option<String> {
+fn call_failure<S: Scenario>(plan: &PlanResultOf<S>) -> Option<String> {
     plan.failures
         .iter()
         .find(|f| f.kind == FailureKind::Call)
@@ -646,7 +653,7 @@ impl ChatModel for Refreshing {
     }
 }
 
-fn model_label(ctx: &Ctx, model: &str) -> String {
+fn model_label<S: Scenario>(ctx: &Ctx<S>, model: &str) -> String {
     match model {
         SIM_MODEL => SIM_LABEL.into(),
         ORACLE_MODEL => ORACLE_LABEL.into(),
@@ -679,7 +686,7 @@ pub(crate) fn unit_pipeline_config(
     }
 }
 
-async fn run_unit(ctx: Arc<Ctx>, unit: Unit, recorder: Recorder) -> Outcome {
+async fn run_unit<S: Scenario>(ctx: Arc<Ctx<S>>, unit: Unit, recorder: Recorder) -> Outcome<S> {
     let inst = ctx.ds.get(&unit.instance);
     let mut out = Outcome::empty(&ctx, unit);
     let Some(inst) = inst else {
@@ -716,18 +723,18 @@ async fn run_unit(ctx: Arc<Ctx>, unit: Unit, recorder: Recorder) -> Outcome {
         ctx.state_estimation,
     );
     let planner = match out.unit.model.as_str() {
-        ORACLE_MODEL => Ok(Planner::oracle(Arc::clone(&ctx.tasks))),
-        SIM_MODEL => Planner::sim(
+        ORACLE_MODEL => Ok(Planner::oracle_in(Arc::clone(&ctx.ds.scenario))),
+        SIM_MODEL => Planner::sim_in(
             ctx.seed,
             SimProfile::default(),
             Arc::clone(&ctx.scenes),
             recorder.clone(),
-            Arc::clone(&ctx.tasks),
+            Arc::clone(&ctx.ds.scenario),
             Arc::clone(&ctx.pool),
             config,
         ),
         other => match ctx.models.get(other) {
-            Some((model, label)) => Planner::llm(
+            Some((model, label)) => Planner::llm_in(
                 match (ctx.refresh.get(&out.unit.id), ctx.fresh.get(other)) {
                     (Some(keys), Some(fresh)) => Arc::new(Refreshing {
                         normal: Arc::clone(model),
@@ -738,7 +745,7 @@ async fn run_unit(ctx: Arc<Ctx>, unit: Unit, recorder: Recorder) -> Outcome {
                 },
                 recorder.clone(),
                 Selection::MaxLogprob,
-                Arc::clone(&ctx.tasks),
+                Arc::clone(&ctx.ds.scenario),
                 Arc::clone(&ctx.pool),
                 config,
             )
@@ -778,9 +785,17 @@ async fn run_unit(ctx: Arc<Ctx>, unit: Unit, recorder: Recorder) -> Outcome {
     match result {
         Ok(plan) => {
             // A failed call is not an answer: the unit is pending, not scored.
-            out.call_error = call_failure(&plan);
+            out.call_error = call_failure::<S>(&plan);
             if out.call_error.is_none() {
-                out.metrics = score_plan(inst, out.k, &plan, ctx.seed, &out.unit.id, ctx.draws);
+                out.metrics = score_plan(
+                    ctx.ds.scenario.as_ref(),
+                    inst,
+                    out.k,
+                    &plan,
+                    ctx.seed,
+                    &out.unit.id,
+                    ctx.draws,
+                );
             }
             out.label = plan.label.clone();
             out.plan = Ok(plan);
@@ -801,10 +816,10 @@ fn to_i64(x: u64) -> i64 {
 
 /// Stores one unit's outcome (replacing an earlier attempt's row) and appends its call
 /// records; returns the cost of those calls.
-fn store(
+fn store<S: Scenario>(
     conn: &mut Connection,
     db: &Path,
-    o: &Outcome,
+    o: &Outcome<S>,
     prices: &PriceTable,
 ) -> Result<f64, EvalError> {
     let err = |e: &dyn std::fmt::Display| EvalError::db(db, e);
@@ -982,14 +997,22 @@ fn setup_models(config: &EvalConfig) -> Result<RealModels, EvalError> {
 }
 
 /// The dataset and the units of `config`, validated.
-pub(crate) fn load_units(config: &EvalConfig) -> Result<(Dataset, Vec<Unit>), EvalError> {
+/// Opens the dataset of `config` with its scenario (see [`crate::recorded::open`]).
+pub(crate) fn open_dataset(config: &EvalConfig) -> Result<AnyRecordings, EvalError> {
     config.validate()?;
-    let ds = Dataset::load(&config.dataset)?;
+    crate::recorded::open(&config.dataset, config.scenario.as_deref())
+}
+
+/// The units of `config` on its dataset `ds`, their hand-over images checked.
+pub(crate) fn load_units<S: Scenario>(
+    config: &EvalConfig,
+    ds: &Recordings<S>,
+) -> Result<Vec<Unit>, EvalError> {
     if let Some(n) = config.sample {
         let tasks: BTreeSet<&str> = ds.evaluated().map(|i| i.task.as_str()).collect();
         crate::options::check_sample(n, tasks.len())?;
     }
-    let instances = select_instances(&ds, config.sample, config.seed);
+    let instances = select_instances(ds, config.sample, config.seed);
     if instances.is_empty() {
         return Err(EvalError::Config {
             field: "dataset".into(),
@@ -997,14 +1020,17 @@ pub(crate) fn load_units(config: &EvalConfig) -> Result<(Dataset, Vec<Unit>), Ev
         });
     }
     let units = plan_units(config, &instances);
-    check_hand_over_images(&ds, &units)?;
-    Ok((ds, units))
+    check_hand_over_images(ds, &units)?;
+    Ok(units)
 }
 
 /// Every hand-over image the units will send, read and decoded whole once, before a run
 /// writes anything or calls any model: a truncated, corrupt or oversized image is a
 /// bad input naming its file, not a unit failure found after money was spent.
-fn check_hand_over_images(ds: &Dataset, units: &[Unit]) -> Result<(), EvalError> {
+fn check_hand_over_images<S: Scenario>(
+    ds: &Recordings<S>,
+    units: &[Unit],
+) -> Result<(), EvalError> {
     let mut seen = std::collections::BTreeSet::new();
     for u in units {
         let Some(inst) = ds.get(&u.instance) else {
@@ -1073,7 +1099,7 @@ fn refresh_keys(
             .map_err(|e| err(&e))?;
         let Some(plan) = plan
             .flatten()
-            .and_then(|p| serde_json::from_str::<PlanResult>(&p).ok())
+            .and_then(|p| serde_json::from_str::<StageFailures>(&p).ok())
         else {
             continue;
         };
@@ -1103,6 +1129,17 @@ fn refresh_keys(
 /// "incomplete" lines).
 pub const UNITS_PLANNED_KEY: &str = "units_planned";
 
+/// The `run_config` key of the scenario the run's dataset is of (its `dataset.json`
+/// name; the block world's is `blocks`).
+pub const SCENARIO_KEY: &str = "scenario";
+
+/// The part of a stored plan `--retry-failed` reads: which stages failed, in any
+/// scenario's plan.
+#[derive(Deserialize)]
+struct StageFailures {
+    failures: Vec<step_planner::StageFailure>,
+}
+
 /// Units per model and method, as stored under [`UNITS_PLANNED_KEY`].
 pub type PlannedUnits = BTreeMap<String, BTreeMap<String, usize>>;
 
@@ -1131,7 +1168,17 @@ pub async fn run_eval_until(
     stop: impl Future<Output = ()>,
 ) -> Result<RunSummary, EvalError> {
     let started = Instant::now();
-    let (ds, units) = load_units(config)?;
+    crate::with_recordings!(open_dataset(config)?, ds => run_in(config, ds, stop, started).await)
+}
+
+/// [`run_eval_until`] on the loaded dataset `ds` of scenario `S`.
+async fn run_in<S: Scenario>(
+    config: &EvalConfig,
+    ds: Recordings<S>,
+    stop: impl Future<Output = ()>,
+    started: Instant,
+) -> Result<RunSummary, EvalError> {
+    let units = load_units(config, &ds)?;
     // One writer per run, held to the end of this function.
     let _lock = crate::lock::RunLock::acquire(&config.out)?;
     let mut conn = open_db(&config.out)?;
@@ -1151,6 +1198,7 @@ pub async fn run_eval_until(
             dataset_abs.display().to_string(),
         ),
         (UNITS_PLANNED_KEY, planned_json),
+        (SCENARIO_KEY, ds.scenario_name().to_string()),
     ];
     if let Some(rel) = dataset_rel {
         keys.push((
@@ -1181,15 +1229,13 @@ pub async fn run_eval_until(
     };
     let (models, fresh, prices) = setup_models(config)?;
     let pool = example_pool(&ds)?;
-    let tasks = Arc::new(ds.tasks.clone());
     let scenes = if config.models.iter().any(|m| m == SIM_MODEL) {
         scene_index(&ds)?
     } else {
-        SceneIndex::new()
+        SceneIndex::<S>::default()
     };
     let ctx = Arc::new(Ctx {
         ds,
-        tasks,
         pool: Arc::new(pool),
         scenes: Arc::new(scenes),
         models,
@@ -1219,7 +1265,7 @@ pub async fn run_eval_until(
     let mut spent = recorded_spend(&conn, &db, &ctx.prices)?;
     let cap_reached = |spent: f64| config.max_cost.is_some_and(|cap| spent >= cap);
     let mut queue = todo.into_iter();
-    let mut set: JoinSet<Outcome> = JoinSet::new();
+    let mut set: JoinSet<Outcome<S>> = JoinSet::new();
     let mut in_flight: HashMap<tokio::task::Id, (Unit, Recorder)> = HashMap::new();
     let mut abandoned: Vec<(Unit, Recorder)> = Vec::new();
     let mut stop = std::pin::pin!(stop);

@@ -242,6 +242,15 @@ fn panel_descriptions(truth: bool, plan: &PlanResult, drawn: &[usize]) -> Vec<St
 pub fn report_storyboards(run_dir: &Path) -> Result<ReportStoryboards, EvalError> {
     let db = run_dir.join(RESULTS_DB);
     let conn = Connection::open(&db).map_err(|e| EvalError::db(&db, e))?;
+    let scenario = crate::report::run_scenario(&conn);
+    if scenario != step_sim::dataset::BLOCKS_SCENARIO {
+        return Ok(ReportStoryboards {
+            boards: Vec::new(),
+            warning: Some(format!(
+                "no storyboards: they are drawn for the block world only, and this run is of scenario `{scenario}`"
+            )),
+        });
+    }
     let ds = match find_dataset(run_dir, &conn)? {
         Ok(ds) => ds,
         Err(warning) => {

@@ -4,7 +4,7 @@
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_small_demo_writes_the_report() {
     let tmp = tempfile::tempdir().unwrap();
-    let s = step_eval::demo::run_demo(tmp.path(), 12, 0, false)
+    let s = step_eval::demo::run_demo(tmp.path(), 12, 0, false, None)
         .await
         .unwrap();
     assert!(!s.run.incomplete);

@@ -4,11 +4,13 @@
 use std::collections::BTreeSet;
 
 use step_eval::handover::{give_truth, scene_index};
+use step_eval::recorded::Recordings;
 use step_eval::run::{EvalConfig, plan_units, select_instances};
 use step_eval::{cut, example_pool, hand_over};
+use step_scenario::Blocks;
 use step_sim::dataset::{Dataset, GenerateConfig, generate};
 
-fn make(dir: &std::path::Path, images: bool) -> Dataset {
+fn make(dir: &std::path::Path, images: bool) -> Recordings<Blocks> {
     generate(
         &GenerateConfig {
             seed: 3,
@@ -23,7 +25,7 @@ fn make(dir: &std::path::Path, images: bool) -> Dataset {
         false,
     )
     .unwrap();
-    Dataset::load(dir).unwrap()
+    Recordings::from_blocks(Dataset::load(dir).unwrap())
 }
 
 #[test]

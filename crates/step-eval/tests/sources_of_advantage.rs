@@ -12,9 +12,11 @@
 
 use step_eval::demo::{demo_dataset_config, demo_eval_config};
 use step_eval::metrics::score_plan;
+use step_eval::recorded::Recordings;
 use step_eval::run::run_eval;
 use step_eval::{UnitMetrics, cut};
 use step_planner::PlanResult;
+use step_scenario::Blocks;
 use step_sim::dataset::{Dataset, generate};
 
 #[derive(Default)]
@@ -50,7 +52,8 @@ async fn where_steps_lead_comes_from() {
     config.models = vec!["sim".into()];
     config.rollouts = vec![3];
     run_eval(&config).await.unwrap();
-    let ds = Dataset::load(&ds_dir).unwrap();
+    let ds = Recordings::from_blocks(Dataset::load(&ds_dir).unwrap());
+    let b = Blocks::without_tasks();
     let text = std::fs::read_to_string(tmp.path().join("run/results.jsonl")).unwrap();
     let mut base = Mean::default();
     let mut step = Mean::default();
@@ -67,7 +70,7 @@ async fn where_steps_lead_comes_from() {
             u32::try_from(v["completion"].as_u64().unwrap()).unwrap(),
         );
         let id = v["id"].as_str().unwrap();
-        let scored = score_plan(inst, k, &plan, 0, id, 5).unwrap();
+        let scored = score_plan(&b, inst, k, &plan, 0, id, 5).unwrap();
         if plan.method == "baseline" {
             base.add(&scored);
             continue;
@@ -77,14 +80,14 @@ async fn where_steps_lead_comes_from() {
             params: vec![None; plan.steps.len()],
             ..plan.clone()
         };
-        uniform.add(&score_plan(inst, k, &without, 0, id, 5).unwrap());
+        uniform.add(&score_plan(&b, inst, k, &without, 0, id, 5).unwrap());
         if let Some(first) = plan.rollouts.first() {
             let whole = PlanResult {
                 steps: first.predicted.clone(),
                 params: vec![None; first.predicted.len()],
                 ..plan.clone()
             };
-            untruncated.add(&score_plan(inst, k, &whole, 0, id, 5).unwrap());
+            untruncated.add(&score_plan(&b, inst, k, &whole, 0, id, 5).unwrap());
         }
     }
     println!("simulated model, demo dataset (48 instances), 30/50/70/90 %, all units:");

@@ -12,6 +12,7 @@ use std::sync::{Arc, Mutex};
 
 use serde_json::Value;
 use step_eval::handover::{example_pool, scene_index};
+use step_eval::recorded::Recordings;
 use step_eval::{cut, hand_over};
 use step_llm::{
     Capabilities, ChatModel, ChatRequest, ChatResponse, LlmError, ModelId, Recorder, async_trait,
@@ -19,6 +20,7 @@ use step_llm::{
 use step_planner::{
     Method, PipelineConfig, Planner, Propagation, SimModel, SimProfile, StateText, stage,
 };
+use step_scenario::{Blocks, Scenario};
 use step_sim::dataset::{Dataset, GenerateConfig, generate};
 
 /// Keeps every request it forwards and the answer it got.
@@ -119,13 +121,19 @@ struct Trace {
     stages: Vec<String>,
 }
 
-fn plan(ds: &Dataset, id: &str, pct: u32, method: Method, config: PipelineConfig) -> Trace {
+fn plan(
+    ds: &Recordings<Blocks>,
+    id: &str,
+    pct: u32,
+    method: Method,
+    config: PipelineConfig,
+) -> Trace {
     let inst = ds.get(id).unwrap();
     let h = hand_over(ds, inst, pct).unwrap();
     let sim = Arc::new(SimModel::new(
         5,
         SimProfile::default(),
-        Arc::new(ds.tasks.clone()),
+        Arc::clone(ds.scenario.task_set()),
         Arc::new(scene_index(ds).unwrap()),
     ));
     let model = Arc::new(Recording {
@@ -137,7 +145,7 @@ fn plan(ds: &Dataset, id: &str, pct: u32, method: Method, config: PipelineConfig
         model.clone(),
         recorder.clone(),
         step_llm::Selection::MaxLogprob,
-        Arc::new(ds.tasks.clone()),
+        Arc::clone(ds.scenario.task_set()),
         Arc::new(example_pool(ds).unwrap()),
         config,
     )
@@ -173,8 +181,13 @@ fn hidden_truth_changes_nothing_a_model_answers() {
     )
     .unwrap();
     copy_dir(&a_dir, &b_dir);
-    let a = Dataset::load(&a_dir).unwrap();
-    let tasks: Vec<String> = a.tasks.names().iter().map(|s| s.to_string()).collect();
+    let a = Recordings::from_blocks(Dataset::load(&a_dir).unwrap());
+    let tasks: Vec<String> = a
+        .scenario
+        .task_names()
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     // A few evaluated instances with something after the cut, each at 50 %.
     let chosen: Vec<(String, usize, String)> = a
         .evaluated()
@@ -190,7 +203,7 @@ fn hidden_truth_changes_nothing_a_model_answers() {
         .iter()
         .map(|(id, k, other)| rewrite_hidden_truth(&b_dir, id, *k, other))
         .collect();
-    let b = Dataset::load(&b_dir).unwrap();
+    let b = Recordings::from_blocks(Dataset::load(&b_dir).unwrap());
     let runs: Vec<(Method, Propagation)> = vec![
         (Method::Baseline, Propagation::TwoStep),
         (Method::Step, Propagation::TwoStep),

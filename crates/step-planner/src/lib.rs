@@ -66,11 +66,13 @@ pub use config::{
     DEFAULT_MAX_TOKENS, PipelineConfig, Propagation, Schedule, StateEstimation, StateText, stage,
 };
 pub use error::{ParseError, PlannerError};
-pub use events::{PlanEvent, PlanEvents};
-pub use input::{Example, ExamplePool, HandOver};
+pub use events::{PlanEvent, PlanEventOf, PlanEvents, PlanEventsOf};
+pub use input::{Example, ExampleOf, ExamplePool, ExamplePoolOf, HandOver, HandOverOf};
 pub use oracle::{ORACLE_LABEL, run_oracle};
 pub use pipeline::Pipeline;
 pub use planner::{Method, Planner, SIM_LABEL};
 pub use prompts::Prompts;
-pub use result::{FailureKind, PlanResult, RolloutTrace, StageFailure, Verification};
+pub use result::{
+    FailureKind, PlanResult, PlanResultOf, RolloutTrace, RolloutTraceOf, StageFailure, Verification,
+};
 pub use sim::{SIM_ENDPOINT, SceneIndex, SimModel, SimProfile};

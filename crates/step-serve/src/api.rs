@@ -144,7 +144,7 @@ pub(crate) async fn instance(
     })?;
     let completion = q.completion.unwrap_or(50);
     step_eval::options::check_completion(completion).map_err(crate::plan::option_error)?;
-    let h = step_eval::handover::hand_over(ds, inst, completion)
+    let h = step_eval::handover::hand_over(ds.as_ref(), inst, completion)
         .map_err(|e| ApiError::bad_request(e.to_string()))?;
     let steps: Vec<String> = h.actions.iter().map(ToString::to_string).collect();
     Ok(Json(json!({

@@ -94,7 +94,7 @@ pub async fn load(
     let ds = config.dataset.clone().ok_or(BenchError::NoInstances)?;
     let mut bodies = Vec::new();
     for inst in ds.evaluated().filter(|i| i.len() >= 2) {
-        let h = step_eval::handover::hand_over(&ds, inst, 50)?;
+        let h = step_eval::handover::hand_over(ds.as_ref(), inst, 50)?;
         let steps: Vec<String> = h.actions.iter().map(ToString::to_string).collect();
         let body = json!({
             "steps": steps,

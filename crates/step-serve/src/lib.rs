@@ -56,8 +56,10 @@ use axum::http::{HeaderValue, Method as HttpMethod, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
+use step_eval::recorded::Recordings;
 use step_llm::{ChatModel, StepConfig};
 use step_planner::{ExamplePool, SceneIndex};
+use step_scenario::Blocks;
 use step_sim::dataset::Dataset;
 use step_world::TaskSet;
 use tokio::sync::Semaphore;
@@ -149,7 +151,7 @@ pub struct ServeConfig {
     /// The tasks.
     pub tasks: Arc<TaskSet>,
     /// The dataset of `--scenes`: its instances (the page's picker; the oracle's truth).
-    pub dataset: Option<Arc<Dataset>>,
+    pub dataset: Option<Arc<Recordings<Blocks>>>,
     /// The images the simulated model can see.
     pub scenes: Arc<SceneIndex>,
     /// The in-context examples.
@@ -193,6 +195,7 @@ impl ServeConfig {
     /// The served dataset: its instances, its images (what `sim` sees) and its example
     /// pool.
     pub fn with_dataset(mut self, ds: Dataset) -> Result<Self, step_eval::EvalError> {
+        let ds = Recordings::from_blocks(ds);
         self.scenes = Arc::new(step_eval::handover::scene_index(&ds)?);
         self.pool = Arc::new(step_eval::handover::example_pool(&ds)?);
         self.dataset = Some(Arc::new(ds));

@@ -254,7 +254,7 @@ impl AppState {
                 format!("instance: no instance `{id}`"),
             )
         })?;
-        let mut h = step_eval::handover::hand_over(ds, inst, completion)
+        let mut h = step_eval::handover::hand_over(ds.as_ref(), inst, completion)
             .map_err(|e| ApiError::bad_request(format!("instance: {e}")))?;
         if truth {
             let k = step_eval::cut(inst.len(), completion);
