@@ -62,7 +62,9 @@ pub mod world;
 pub use domain::{Domain, Problem};
 pub use error::PddlError;
 pub use pattern::tokens;
-pub use scenario::{Engine, Manifest, PddlScenario, Renderer, ScenarioDir, ScenarioError, Source};
+pub use scenario::{
+    Engine, Manifest, PddlScenario, Renderer, ScenarioDir, ScenarioError, Source, Starts,
+};
 pub use tasks::{PddlTask, PddlTaskSet};
 pub use view::{ArmStep, Outcome, StateView, Step, StepRefusal, ViewGoal, ViewState};
 pub use world::{ActionId, AtomId, Fact, ObjectId, Refusal, State, World};

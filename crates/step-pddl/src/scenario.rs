@@ -329,6 +329,30 @@ pub struct Renderer {
     pub fields: Map<String, Value>,
 }
 
+/// Where a generated dataset's instances start (`scenario.json`'s `starts`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Starts {
+    /// Every instance starts at the problem's `:init`, the workstation the prompts
+    /// describe (as the paper's cell starts from one known layout): the action log then
+    /// implies the state, and the hidden part of a state is recovered from it.
+    #[default]
+    Init,
+    /// Each instance starts from a seeded random walk from `:init` (more varied starts;
+    /// the action log alone no longer implies the state, so a model must read it from
+    /// the image).
+    Scrambled,
+}
+
+impl Starts {
+    /// The manifest's word for it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Starts::Init => "init",
+            Starts::Scrambled => "scrambled",
+        }
+    }
+}
+
 /// A checked `scenario.json`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Manifest {
@@ -352,9 +376,11 @@ pub struct Manifest {
     pub prompts: Option<String>,
     /// The renderer.
     pub renderer: Renderer,
+    /// Where generated instances start (engine `pddl`).
+    pub starts: Starts,
 }
 
-const MANIFEST_FIELDS: [&str; 11] = [
+const MANIFEST_FIELDS: [&str; 12] = [
     "format",
     "name",
     "description",
@@ -365,6 +391,7 @@ const MANIFEST_FIELDS: [&str; 11] = [
     "state_view",
     "prompts",
     "renderer",
+    "starts",
     "$comment",
 ];
 
@@ -381,7 +408,7 @@ impl Manifest {
                 short(k),
                 format!(
                     "unknown field (expected {})",
-                    MANIFEST_FIELDS[..10].join(", ")
+                    MANIFEST_FIELDS[..11].join(", ")
                 ),
             ));
         }
@@ -478,7 +505,19 @@ impl Manifest {
                 ));
             }
         };
+        let starts = match string("starts")?.as_deref() {
+            None | Some("init") => Starts::Init,
+            Some("scrambled") => Starts::Scrambled,
+            Some(other) => {
+                return Err(ScenarioError::field(
+                    file,
+                    "starts",
+                    format!("`{}` is neither `init` nor `scrambled`", short(other)),
+                ));
+            }
+        };
         Ok(Manifest {
+            starts,
             file: file.to_string(),
             name,
             description,

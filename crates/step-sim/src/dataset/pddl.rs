@@ -18,7 +18,9 @@
 //!
 //! [`generate`] records the instances with the [`crate::generic_operators`] (instance
 //! `i` builds task `i mod tasks`, operator `i mod operators`, the block world's seeding:
-//! [`super::instance_seed`]; a start at `d_T` of at least the task file's
+//! [`super::instance_seed`]; the start is the problem's `:init`, or with `"starts":
+//! "scrambled"` in `scenario.json` a seeded random walk from it
+//! ([`crate::generic_operators::scrambled_start`]), at `d_T` of at least the task file's
 //! `min_goal_distance`, and at least 1, from the goal), in parallel, written in index
 //! order: same seed, same bytes.
 //! [`check`] replays every step with the engine ([`StateView::apply`]), compares each next
@@ -33,7 +35,9 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::{Map, Value};
-use step_pddl::{ActionId, PddlScenario, PddlTask, State, StateView, Step, ViewState, tokens};
+use step_pddl::{
+    ActionId, PddlScenario, PddlTask, Starts, State, StateView, Step, ViewState, tokens,
+};
 
 use super::check::{LineSummary, check_meta, check_png, problem, step_of_field};
 use super::format::{dataset_dir, line_id, lines, parse_meta_of, read_text};
@@ -203,7 +207,10 @@ fn build_instance(
     let mut found = None;
     for attempt in 0..MAX_ATTEMPTS {
         let mut rng = ChaCha8Rng::seed_from_u64(instance_seed(config.seed, index, attempt));
-        let start = scrambled_start(&scn.world, &scn.view, &mut rng, &far);
+        let start = match scn.manifest().starts {
+            Starts::Init => scn.start.clone(),
+            Starts::Scrambled => scrambled_start(&scn.world, &scn.view, &mut rng, &far),
+        };
         if !far(&start) {
             last = "the start is already at the goal".into();
             continue;
@@ -1051,6 +1058,62 @@ mod tests {
                 inst.id
             );
         }
+    }
+
+    /// The built-in Blocksworld folder copied to `dir`, its `scenario.json` edited by `f`.
+    fn blocksworld_copy(dir: &Path, f: impl Fn(&mut Value)) -> Result<PddlScenario, String> {
+        let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/blocksworld");
+        let mut stack = vec![(src, dir.to_path_buf())];
+        while let Some((from, to)) = stack.pop() {
+            std::fs::create_dir_all(&to).unwrap();
+            for e in std::fs::read_dir(&from).unwrap() {
+                let p = e.unwrap().path();
+                let dest = to.join(p.file_name().unwrap());
+                if p.is_dir() {
+                    stack.push((p, dest));
+                } else {
+                    std::fs::copy(&p, dest).unwrap();
+                }
+            }
+        }
+        let manifest = dir.join("scenario.json");
+        let mut v: Value = serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+        f(&mut v);
+        std::fs::write(&manifest, v.to_string()).unwrap();
+        PddlScenario::find(dir.to_str().unwrap()).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn instances_start_at_init_unless_the_scenario_scrambles_them() {
+        let tmp = tempfile::tempdir().unwrap();
+        // Blocksworld starts where its prompts say the workstation starts: `:init`.
+        let scn = scenario();
+        let init = generate(&scn, &config(false), &tmp.path().join("init"), false).unwrap();
+        let ds = PddlDataset::load(&init.dir, &scn).unwrap();
+        assert!(ds.instances.iter().all(|i| i.states[0] == scn.start_view));
+        // The same folder with `"starts": "scrambled"`: seeded random walks from it.
+        let scrambled = blocksworld_copy(&tmp.path().join("scn"), |v| {
+            v["starts"] = "scrambled".into();
+        })
+        .unwrap();
+        let out = generate(&scrambled, &config(false), &tmp.path().join("s"), false).unwrap();
+        let ds = PddlDataset::load(&out.dir, &scrambled).unwrap();
+        let distinct: std::collections::BTreeSet<String> = ds
+            .instances
+            .iter()
+            .map(|i| format!("{:?}", i.states[0]))
+            .collect();
+        assert!(distinct.len() > 1, "{distinct:?}");
+        assert!(check(&out.dir, &scrambled).unwrap().ok());
+        // Any other word is refused, naming the file and the field.
+        let e = blocksworld_copy(&tmp.path().join("bad"), |v| {
+            v["starts"] = "random".into();
+        })
+        .unwrap_err();
+        assert!(
+            e.contains("scenario.json") && e.contains("starts") && e.contains("random"),
+            "{e}"
+        );
     }
 
     fn rewrite(dir: &Path, line: usize, f: impl Fn(&mut Value)) {
