@@ -4,14 +4,16 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use step_sim::dataset::pddl::{self, PddlDataset};
 use step_sim::dataset::{
     CheckReport, Dataset, DatasetSummary, GenerateConfig, Stats, check_with_tasks, generate,
 };
 
 use crate::output;
-use crate::scenario_arg::{DEFAULT_SCENARIO, Loaded, ScenarioArg};
+use step_eval::recorded::AnyScenario;
+
+use crate::scenario_arg::ScenarioArg;
 
 /// The `dataset` subcommands.
 #[derive(Debug, clap::Subcommand)]
@@ -87,35 +89,12 @@ impl GenerateArgs {
     }
 }
 
-/// The scenario a dataset is read with: `--scenario` if given (it must be the one
-/// `dataset.json` names), else the one `dataset.json` names. A `dataset.json` that cannot
-/// be read names none: the block world's check then reports what is wrong with it, as it
-/// always has.
-fn dataset_scenario(dir: &std::path::Path, arg: &ScenarioArg) -> anyhow::Result<Loaded> {
-    let recorded = step_sim::dataset::scenario_of(dir).ok();
-    let arg = match (&arg.scenario, &recorded) {
-        (Some(_), _) => arg.clone(),
-        // The block world's datasets load exactly as before scenarios existed.
-        (None, None) => ScenarioArg::default(),
-        (None, Some(r)) if r == DEFAULT_SCENARIO => ScenarioArg::default(),
-        (None, Some(r)) => ScenarioArg {
-            scenario: Some(r.clone()),
-        },
-    };
-    let loaded = arg.load()?;
-    let name = match &loaded {
-        Loaded::Blocks { dir, .. } => dir.manifest.name.clone(),
-        Loaded::Pddl(scn) => scn.manifest().name.clone(),
-    };
-    if let Some(recorded) = recorded
-        && name != recorded
-    {
-        bail!(
-            "{}: the dataset is of scenario `{recorded}`, but --scenario gives `{name}`",
-            dir.join(step_sim::dataset::META_FILE).display()
-        );
-    }
-    Ok(loaded)
+/// The scenario a dataset is read with (see `step_eval::recorded::dataset_scenario`).
+fn dataset_scenario(dir: &std::path::Path, arg: &ScenarioArg) -> anyhow::Result<AnyScenario> {
+    Ok(step_eval::recorded::dataset_scenario(
+        dir,
+        arg.scenario.as_deref(),
+    )?)
 }
 
 /// Run a `dataset` subcommand; the exit code is 0 on success, 1 when `check` finds
@@ -124,8 +103,10 @@ pub fn run(cmd: &DatasetCmd) -> anyhow::Result<i32> {
     match cmd {
         DatasetCmd::Generate(args) => {
             let summary: DatasetSummary = match args.scenario.load()? {
-                Loaded::Blocks { .. } => generate(&args.config(), &args.out, true),
-                Loaded::Pddl(scn) => pddl::generate(&scn, &args.config(), &args.out, true),
+                AnyScenario::Blocks { .. } => generate(&args.config(), &args.out, true),
+                AnyScenario::Pddl(w) => {
+                    pddl::generate(w.scenario(), &args.config(), &args.out, true)
+                }
             }
             .with_context(|| format!("generating into {}", args.out.display()))?;
             let mut text = format!(
@@ -144,8 +125,8 @@ pub fn run(cmd: &DatasetCmd) -> anyhow::Result<i32> {
         }
         DatasetCmd::Check { dir, scenario } => {
             let report: CheckReport = match dataset_scenario(dir, scenario)? {
-                Loaded::Blocks { tasks, .. } => check_with_tasks(dir, &tasks)?,
-                Loaded::Pddl(scn) => pddl::check(dir, &scn)?,
+                AnyScenario::Blocks { world, .. } => check_with_tasks(dir, world.task_set())?,
+                AnyScenario::Pddl(w) => pddl::check(dir, w.scenario())?,
             };
             let mut text = String::new();
             for p in &report.problems {
@@ -169,8 +150,11 @@ pub fn run(cmd: &DatasetCmd) -> anyhow::Result<i32> {
             scenario,
         } => {
             let stats = match dataset_scenario(dir, scenario)? {
-                Loaded::Blocks { tasks, .. } => Stats::of(&Dataset::load_with_tasks(dir, tasks)?),
-                Loaded::Pddl(scn) => PddlDataset::load(dir, &scn)?.stats(&scn),
+                AnyScenario::Blocks { world, .. } => Stats::of(&Dataset::load_with_tasks(
+                    dir,
+                    world.task_set().as_ref().clone(),
+                )?),
+                AnyScenario::Pddl(w) => PddlDataset::load(dir, w.scenario())?.stats(w.scenario()),
             };
             let text = if *json {
                 serde_json::to_string_pretty(&stats)? + "\n"

@@ -9,7 +9,9 @@ use step_world::solver::{ArmUse, SolveOptions, solve};
 use step_world::{State, StepAction, TaskSet};
 
 use crate::output;
-use crate::scenario_arg::{Loaded, ScenarioArg};
+use step_eval::recorded::AnyScenario;
+
+use crate::scenario_arg::ScenarioArg;
 
 /// `step domain` subcommands.
 #[derive(Subcommand)]
@@ -133,8 +135,8 @@ fn scenario_of(cmd: &DomainCmd) -> &ScenarioArg {
 /// Run a `step domain` subcommand; returns the exit code.
 pub fn run(cmd: &DomainCmd) -> Result<i32> {
     match scenario_of(cmd).load()? {
-        Loaded::Blocks { tasks, .. } => run_blocks(cmd, &tasks),
-        Loaded::Pddl(scenario) => crate::domain_pddl::run(cmd, &scenario),
+        AnyScenario::Blocks { world, .. } => run_blocks(cmd, world.task_set()),
+        AnyScenario::Pddl(w) => crate::domain_pddl::run(cmd, w.scenario()),
     }
 }
 

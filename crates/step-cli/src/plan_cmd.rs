@@ -6,23 +6,28 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use step_eval::recorded::Recordings;
+use step_eval::recorded::{AnyScenario, RecordedScenario, Recordings};
 use step_llm::{
     CacheMode, CachedModel, ChatModel, OpenAiClient, Recorder, ResponseCache, Selection,
     StepConfig, process_env,
 };
 use step_planner::{
-    ExamplePool, HandOver, Method, PlanResult, Planner, Propagation, SceneIndex, Schedule,
-    SimProfile, StateEstimation, StateText,
+    ExamplePool, ExamplePoolOf, HandOver, HandOverOf, Method, PlanResultOf, Planner, Propagation,
+    SceneIndex, Schedule, SimProfile, StateEstimation, StateText,
 };
-use step_scenario::Blocks;
-use step_sim::dataset::Dataset;
-use step_world::{State, StepAction, TaskSet};
+use step_scenario::{Blocks, PddlWorld, Scenario};
+
+use crate::scenario_arg::ScenarioArg;
 
 /// `step plan`.
 #[derive(Args)]
 pub struct PlanArgs {
-    /// The operator's steps so far, one per line (`Left: <action> | Right: <action>`).
+    /// The scenario of the hand-over (default: the block world, or the one the
+    /// dataset's dataset.json names).
+    #[command(flatten)]
+    scenario: ScenarioArg,
+    /// The operator's steps so far, one per line in the scenario's step texts (the
+    /// block world's: `Left: <action> | Right: <action>`).
     #[arg(long, conflicts_with = "dataset", requires = "image")]
     actions: Option<PathBuf>,
     /// The workstation image after those steps (PNG).
@@ -89,7 +94,8 @@ pub struct PlanArgs {
     /// Ask again and overwrite cached answers.
     #[arg(long)]
     refresh: bool,
-    /// Render the current and every predicted state side by side to this PNG.
+    /// Render the current and every predicted state side by side to this PNG (the block
+    /// world only).
     #[arg(long)]
     storyboard: Option<PathBuf>,
     /// Print the result as JSON.
@@ -128,9 +134,56 @@ pub fn run(args: &PlanArgs) -> Result<i32> {
     // The same checks and messages as `step eval` (step_eval::options): no clamping.
     step_eval::options::check_completion(args.completion)?;
     step_eval::options::check_rollouts(args.rollouts)?;
-    let tasks = Arc::new(TaskSet::builtin()?);
     let method: Method = args.method.parse().map_err(anyhow::Error::msg)?;
-    let (mut hand_over, truth, pool) = load_hand_over(args)?;
+    let scenario = args.scenario.scenario.as_deref();
+    let scenario = match &args.dataset {
+        Some(dir) => step_eval::recorded::dataset_scenario(dir, scenario)?,
+        None => AnyScenario::find(scenario)?,
+    };
+    match scenario {
+        AnyScenario::Blocks { world, .. } => run_in(args, method, &world),
+        AnyScenario::Pddl(world) => run_in(args, method, &world),
+    }
+}
+
+/// What `step plan` needs of a scenario beyond planning: its datasets, and whether it
+/// can draw a storyboard.
+trait PlanScenario: RecordedScenario {
+    /// The storyboard PNG of `r` beside the true state, and the panels left out.
+    fn storyboard(
+        &self,
+        truth: Option<&Self::State>,
+        r: &PlanResultOf<Self>,
+    ) -> Result<(Vec<u8>, Vec<String>)>;
+}
+
+impl PlanScenario for Blocks {
+    fn storyboard(
+        &self,
+        truth: Option<&Self::State>,
+        r: &PlanResultOf<Self>,
+    ) -> Result<(Vec<u8>, Vec<String>)> {
+        let opts = step_sim::render::RenderOptions::default();
+        Ok(step_eval::storyboard::storyboard(truth, r, &opts)?)
+    }
+}
+
+impl PlanScenario for PddlWorld {
+    fn storyboard(
+        &self,
+        _: Option<&Self::State>,
+        _: &PlanResultOf<Self>,
+    ) -> Result<(Vec<u8>, Vec<String>)> {
+        bail!(
+            "--storyboard: storyboards are drawn for the block world only; scenario `{}` has none yet",
+            self.name()
+        )
+    }
+}
+
+/// `step plan` in scenario `S`.
+fn run_in<S: PlanScenario>(args: &PlanArgs, method: Method, scn: &Arc<S>) -> Result<i32> {
+    let (mut hand_over, truth, pool) = load_hand_over(args, scn)?;
     let recorder = Recorder::new();
     let config = step_eval::plan::PlanOptions {
         rollouts: args.rollouts,
@@ -144,12 +197,12 @@ pub fn run(args: &PlanArgs) -> Result<i32> {
     let step_config = StepConfig::discover(args.config.as_deref())?;
     let choice = choose_model(args.model.as_deref());
     let planner = match choice {
-        ModelChoice::Sim => Planner::sim(
+        ModelChoice::Sim => Planner::sim_in(
             args.seed,
             SimProfile::default(),
-            Arc::new(scenes(args)?),
+            Arc::new(scenes(args, scn)?),
             recorder.clone(),
-            tasks.clone(),
+            Arc::clone(scn),
             pool,
             config,
         )?,
@@ -161,8 +214,8 @@ pub fn run(args: &PlanArgs) -> Result<i32> {
                 );
             };
             hand_over.given_task = Some(truth.task.clone());
-            hand_over.given_state = Some(truth.state);
-            Planner::oracle(tasks.clone())
+            hand_over.given_state = Some(truth.state.clone());
+            Planner::oracle_in(Arc::clone(scn))
         }
         ModelChoice::Profile(name) => {
             step_llm::install_crypto_provider();
@@ -177,11 +230,11 @@ pub fn run(args: &PlanArgs) -> Result<i32> {
             let cache = ResponseCache::open(&args.cache)?;
             let model: Arc<dyn ChatModel> =
                 Arc::new(CachedModel::new(Arc::new(client), cache, mode));
-            let planner = Planner::llm(
+            let planner = Planner::llm_in(
                 model,
                 recorder.clone(),
                 Selection::MaxLogprob,
-                tasks.clone(),
+                Arc::clone(scn),
                 pool,
                 config,
             )?;
@@ -204,47 +257,51 @@ pub fn run(args: &PlanArgs) -> Result<i32> {
     let wall = started.elapsed();
     let summary = recorder.summary(&step_config.prices);
     if let Some(path) = &args.storyboard {
-        write_storyboard(path, truth.as_ref().map(|t| &t.state), &result)?;
+        let (png, skipped) = scn.storyboard(truth.as_ref().map(|t| &t.state), &result)?;
+        for note in skipped {
+            eprintln!("storyboard: {note}");
+        }
+        std::fs::write(path, png).with_context(|| format!("cannot write {}", path.display()))?;
     }
     if args.json {
         let v = step_eval::plan::plan_json(&result, &summary, wall);
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        print_human(&tasks, &result, &summary, wall);
+        print_human(scn.as_ref(), &result, &summary, wall);
     }
     Ok(if result.failures.is_empty() { 0 } else { 1 })
 }
 
 /// What `step plan` knows of a dataset hand-over beyond what the planner is given: the
 /// true task and state, for the oracle and the storyboard only.
-struct Truth {
+struct Truth<S: Scenario> {
     task: String,
-    state: State,
+    state: S::State,
 }
 
-type Loaded = (HandOver, Option<Truth>, Arc<ExamplePool>);
+type Loaded<S> = (HandOverOf<S>, Option<Truth<S>>, Arc<ExamplePoolOf<S>>);
 
-fn load_dataset(dir: &Path) -> Result<Recordings<Blocks>> {
+fn load_dataset<S: RecordedScenario>(scn: &Arc<S>, dir: &Path) -> Result<Recordings<S>> {
     // The dataset's errors name their file (`DIR/instances.jsonl:3: ...`).
-    Ok(Recordings::from_blocks(Dataset::load(dir)?))
+    Ok(S::read_dataset(scn, dir)?)
 }
 
 /// The simulated model's scene index: the images of `--scenes`, else of `--dataset`.
-fn scenes(args: &PlanArgs) -> Result<SceneIndex> {
+fn scenes<S: RecordedScenario>(args: &PlanArgs, scn: &Arc<S>) -> Result<SceneIndex<S>> {
     let Some(dir) = args.scenes.as_ref().or(args.dataset.as_ref()) else {
         bail!(
             "the simulated model sees images only through a scene index: pass --scenes DIR, a dataset whose images include --image"
         );
     };
-    Ok(step_eval::handover::scene_index(&load_dataset(dir)?)?)
+    Ok(step_eval::handover::scene_index(&load_dataset(scn, dir)?)?)
 }
 
-fn load_hand_over(args: &PlanArgs) -> Result<Loaded> {
-    let pool_from = |dir: &PathBuf| -> Result<ExamplePool> {
-        Ok(step_eval::handover::example_pool(&load_dataset(dir)?)?)
+fn load_hand_over<S: RecordedScenario>(args: &PlanArgs, scn: &Arc<S>) -> Result<Loaded<S>> {
+    let pool_from = |dir: &PathBuf| -> Result<ExamplePoolOf<S>> {
+        Ok(step_eval::handover::example_pool(&load_dataset(scn, dir)?)?)
     };
     if let Some(dir) = &args.dataset {
-        let ds = load_dataset(dir)?;
+        let ds = load_dataset(scn, dir)?;
         let id = args.instance.as_deref().unwrap_or_default();
         let Some(inst) = ds.instances.iter().find(|i| i.id == id) else {
             bail!("{}: no instance `{id}`", dir.display());
@@ -253,7 +310,7 @@ fn load_hand_over(args: &PlanArgs) -> Result<Loaded> {
         let k = step_eval::cut(inst.len(), args.completion);
         let truth = inst.state(k).map(|s| Truth {
             task: inst.task.clone(),
-            state: *s,
+            state: s.clone(),
         });
         let pool = match &args.examples {
             Some(e) => pool_from(e)?,
@@ -265,7 +322,8 @@ fn load_hand_over(args: &PlanArgs) -> Result<Loaded> {
         bail!("give a hand-over: --actions A.txt --image I.png, or --dataset DIR --instance ID");
     };
     let text = step_io::read_text(actions, step_io::Kind::Actions)?;
-    let steps = StepAction::parse_lines(&text).with_context(|| format!("{}", actions.display()))?;
+    let steps =
+        parse_steps(scn.as_ref(), &text).with_context(|| format!("{}", actions.display()))?;
     // Decoded whole here, so a truncated or oversized image fails naming its file before
     // any model is set up or called.
     let png = step_io::read_png(image, None)?.bytes;
@@ -276,19 +334,26 @@ fn load_hand_over(args: &PlanArgs) -> Result<Loaded> {
     Ok((HandOver::new(steps, png), None, Arc::new(pool)))
 }
 
-fn write_storyboard(path: &PathBuf, truth: Option<&State>, r: &PlanResult) -> Result<()> {
-    let opts = step_sim::render::RenderOptions::default();
-    let (png, skipped) = step_eval::storyboard::storyboard(truth, r, &opts)?;
-    for note in skipped {
-        eprintln!("storyboard: {note}");
+/// The steps of an actions file, one per non-blank line (`#` starts a comment line),
+/// read with the scenario's step texts; an error names the line.
+fn parse_steps<S: Scenario>(scn: &S, text: &str) -> Result<Vec<S::Step>> {
+    let mut steps = Vec::new();
+    for (i, line) in step_io::strip_bom(text).lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let step = scn
+            .parse_step(line)
+            .map_err(|e| anyhow::anyhow!("line {}: {e}", i + 1))?;
+        steps.push(step);
     }
-    std::fs::write(path, png).with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
+    Ok(steps)
 }
 
-fn print_human(
-    tasks: &TaskSet,
-    r: &PlanResult,
+fn print_human<S: Scenario>(
+    scn: &S,
+    r: &PlanResultOf<S>,
     s: &step_llm::CallSummary,
     wall: std::time::Duration,
 ) {
@@ -296,21 +361,13 @@ fn print_human(
     println!("task:   {}", r.task.as_deref().unwrap_or("(not estimated)"));
     if let Some(state) = &r.state {
         println!("current state:");
-        println!("  block    location       orientation  top_face       specific_location");
-        for (b, bs) in state.iter() {
-            println!(
-                "  {:<8} {:<14} {:<12} {:<14} {}",
-                format!("block {b}"),
-                bs.location.to_string(),
-                bs.orientation.to_string(),
-                bs.top_face.to_string(),
-                bs.specific_location
-            );
+        for line in scn.state_compact(state).lines() {
+            println!("  {line}");
         }
     }
-    let task = r.task.as_deref().and_then(|t| tasks.get(t).ok());
+    let task = r.task.as_deref().and_then(|t| scn.find_task(t).ok());
     if let (Some(t), Some(s0)) = (task, r.states.first()) {
-        println!("d_T now: {}", t.distance(s0));
+        println!("d_T now: {}", scn.goal_distance(t, s0));
     }
     println!("plan ({} steps):", r.steps.len());
     for (i, step) in r.steps.iter().enumerate() {
@@ -324,10 +381,10 @@ fn print_human(
         } else {
             ""
         };
-        println!("  {:>2}. {step}{d}{flag}", i + 1);
+        println!("  {:>2}. {}{d}{flag}", i + 1, scn.step_text(step));
         if let Some(Some(p)) = r.params.get(i) {
-            for (side, ap) in p.given() {
-                println!("        {side}: {ap}");
+            for line in scn.params_lines(p) {
+                println!("        {line}");
             }
         }
     }
@@ -342,7 +399,7 @@ fn print_human(
                 "verification: rollout {}, step {} `{}` rejected by the rules: {} ({what})",
                 i + 1,
                 v.step + 1,
-                v.action,
+                scn.step_text(&v.action),
                 v.violation
             );
         }

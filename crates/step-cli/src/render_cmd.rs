@@ -9,7 +9,9 @@ use step_sim::render::{RenderOptions, render_state_png};
 use step_sim::stacks::StacksError;
 use step_world::State;
 
-use crate::scenario_arg::{Loaded, ScenarioArg};
+use step_eval::recorded::AnyScenario;
+
+use crate::scenario_arg::ScenarioArg;
 
 /// `step render` flags.
 #[derive(Debug, Clone, clap::Args)]
@@ -38,8 +40,9 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<i32> {
     let path = args.state.display();
     let text = step_io::read_text(&args.state, step_io::Kind::State)
         .map_err(|e| anyhow!("cannot read state file {e}"))?;
-    if let Loaded::Pddl(scn) = args.scenario.load()? {
-        return run_pddl(args, &scn, &text);
+    if let AnyScenario::Pddl(w) = args.scenario.load()? {
+        let scn = w.scenario();
+        return run_pddl(args, scn, &text);
     }
     let state = State::from_json(&text).map_err(|e| anyhow!("{path}: {e}"))?;
     state.validate().map_err(|e| anyhow!("{path}: {e}"))?;

@@ -8,6 +8,8 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use common::{step, text};
+
 use step_pddl::PddlScenario;
 use step_pddl::search::{Heuristic, SearchOptions, plan};
 
@@ -18,14 +20,6 @@ fn step_in(dir: Option<&Path>, args: &[&str]) -> Output {
         c.current_dir(d);
     }
     c.output().unwrap()
-}
-
-fn step(args: &[&str]) -> Output {
-    step_in(None, args)
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
 }
 
 fn json(o: &Output) -> serde_json::Value {

@@ -7,20 +7,11 @@
 mod common;
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
+
+use common::{step, text};
 
 use serde_json::{Value, json};
-
-fn step(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_step"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
 
 fn generate(dir: &Path, seed: &str) -> Output {
     step(&[

@@ -93,6 +93,31 @@ pub enum EvalError {
         /// What happened.
         message: String,
     },
+    /// A scenario folder that cannot be read (its manifest, domain, view, tasks or
+    /// prompts), naming the file and the field.
+    #[error(transparent)]
+    ScenarioDir(#[from] step_pddl::ScenarioError),
+    /// A block-world task file that cannot be read.
+    #[error(transparent)]
+    Tasks(#[from] step_world::WorldError),
+    /// A scenario the engine cannot serve (its JSON Schema cannot be built).
+    #[error("scenario `{scenario}`: {message}")]
+    Scenario {
+        /// The scenario's name.
+        scenario: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A dataset of another scenario than the one asked for.
+    #[error("{file}: the dataset is of scenario `{recorded}`, but --scenario gives `{given}`")]
+    ScenarioMismatch {
+        /// The dataset's `dataset.json`.
+        file: String,
+        /// The scenario it names.
+        recorded: String,
+        /// The scenario asked for.
+        given: String,
+    },
     /// An output directory could not be prepared or put in place.
     #[error(transparent)]
     OutDir(#[from] step_sim::outdir::OutDirError),

@@ -34,7 +34,14 @@ pub fn calls_json(s: &CallSummary) -> Value {
 }
 
 /// The result JSON of a planned hand-over (see the module docs).
-pub fn plan_json(result: &PlanResult, summary: &CallSummary, wall: Duration) -> Value {
+pub fn plan_json<St, Sp, P>(
+    result: &PlanResult<St, Sp, P>,
+    summary: &CallSummary,
+    wall: Duration,
+) -> Value
+where
+    PlanResult<St, Sp, P>: Serialize,
+{
     json!({
         "result": result,
         "calls": calls_json(summary),

@@ -205,13 +205,13 @@ impl AnyScenario {
     /// Find `NAME|DIR` (`None`: the built-in block world) and load it.
     pub fn find(arg: Option<&str>) -> Result<AnyScenario, EvalError> {
         let source = match arg {
-            Some(arg) => Source::find(arg).map_err(scenario_error)?,
-            None => Source::builtin(BLOCKS_SCENARIO).ok_or_else(|| EvalError::Config {
-                field: "scenario".into(),
-                message: format!("the built-in scenario `{BLOCKS_SCENARIO}` is missing"),
+            Some(arg) => Source::find(arg)?,
+            None => Source::builtin(BLOCKS_SCENARIO).ok_or_else(|| EvalError::Scenario {
+                scenario: BLOCKS_SCENARIO.into(),
+                message: "the built-in scenario is missing from the binary".into(),
             })?,
         };
-        let dir = ScenarioDir::open(source).map_err(scenario_error)?;
+        let dir = ScenarioDir::open(source)?;
         Self::load(dir, arg.is_none())
     }
 
@@ -221,24 +221,21 @@ impl AnyScenario {
         Ok(match dir.manifest.engine {
             Engine::Blocks => {
                 let tasks = if builtin_tasks {
-                    TaskSet::builtin()
+                    TaskSet::builtin()?
                 } else {
-                    let (text, file) = dir.tasks_text().map_err(scenario_error)?;
-                    TaskSet::from_json(&text, &file)
-                }
-                .map_err(|e| EvalError::Config {
-                    field: "scenario".into(),
-                    message: e.to_string(),
-                })?;
+                    let (text, file) = dir.tasks_text()?;
+                    TaskSet::from_json(&text, &file)?
+                };
                 AnyScenario::Blocks {
                     dir: Box::new(dir),
                     world: Arc::new(Blocks::new(Arc::new(tasks))),
                 }
             }
             Engine::Pddl => {
-                let scn = PddlScenario::load(dir).map_err(scenario_error)?;
-                let world = PddlWorld::new(Arc::new(scn)).map_err(|e| EvalError::Config {
-                    field: "scenario".into(),
+                let scn = PddlScenario::load(dir)?;
+                let name = scn.manifest().name.clone();
+                let world = PddlWorld::new(Arc::new(scn)).map_err(|e| EvalError::Scenario {
+                    scenario: name,
                     message: e.to_string(),
                 })?;
                 AnyScenario::Pddl(Arc::new(world))
@@ -252,13 +249,6 @@ impl AnyScenario {
             AnyScenario::Blocks { dir, .. } => &dir.manifest.name,
             AnyScenario::Pddl(w) => &w.scenario().manifest().name,
         }
-    }
-}
-
-fn scenario_error(e: step_pddl::ScenarioError) -> EvalError {
-    EvalError::Config {
-        field: "scenario".into(),
-        message: e.to_string(),
     }
 }
 
@@ -306,13 +296,10 @@ pub fn dataset_scenario(dir: &Path, scenario: Option<&str>) -> Result<AnyScenari
     if let Some(recorded) = recorded
         && loaded.name() != recorded
     {
-        return Err(EvalError::Config {
-            field: "scenario".into(),
-            message: format!(
-                "{}: the dataset is of scenario `{recorded}`, but --scenario gives `{}`",
-                dir.join(META_FILE).display(),
-                loaded.name()
-            ),
+        return Err(EvalError::ScenarioMismatch {
+            file: dir.join(META_FILE).display().to_string(),
+            recorded,
+            given: loaded.name().to_string(),
         });
     }
     Ok(loaded)
@@ -322,13 +309,9 @@ pub fn dataset_scenario(dir: &Path, scenario: Option<&str>) -> Result<AnyScenari
 pub fn open(dir: &Path, scenario: Option<&str>) -> Result<AnyRecordings, EvalError> {
     Ok(match dataset_scenario(dir, scenario)? {
         AnyScenario::Blocks { world, .. } => {
-            let ds = Dataset::load_with_tasks(dir, world.task_set().as_ref().clone())?;
-            AnyRecordings::Blocks(Recordings::from_blocks(ds))
+            AnyRecordings::Blocks(Blocks::read_dataset(&world, dir)?)
         }
-        AnyScenario::Pddl(world) => {
-            let ds = PddlDataset::load(dir, world.scenario())?;
-            AnyRecordings::Pddl(Recordings::from_pddl(ds, world))
-        }
+        AnyScenario::Pddl(world) => AnyRecordings::Pddl(PddlWorld::read_dataset(&world, dir)?),
     })
 }
 
@@ -346,4 +329,43 @@ pub fn generate(
             step_sim::dataset::pddl::generate(world.scenario(), config, out, progress)?
         }
     })
+}
+
+/// A scenario whose datasets [`Recordings`] can read: the block world's and the PDDL
+/// engine's.
+pub trait RecordedScenario: Scenario + Sized {
+    /// Read the dataset in `dir` as one of `scn` (its `dataset.json` must name `scn`).
+    fn read_dataset(scn: &Arc<Self>, dir: &Path) -> Result<Recordings<Self>, EvalError>;
+}
+
+/// `dir`'s `dataset.json` names `scn` (a file that cannot be read names none: the
+/// loader then says what is wrong with it).
+fn check_named<S: Scenario>(scn: &S, dir: &Path) -> Result<(), EvalError> {
+    match step_sim::dataset::scenario_of(dir) {
+        Ok(recorded) if recorded != scn.name() => Err(EvalError::ScenarioMismatch {
+            file: dir.join(META_FILE).display().to_string(),
+            recorded,
+            given: scn.name().to_string(),
+        }),
+        _ => Ok(()),
+    }
+}
+
+impl RecordedScenario for Blocks {
+    fn read_dataset(scn: &Arc<Self>, dir: &Path) -> Result<Recordings<Self>, EvalError> {
+        check_named(scn.as_ref(), dir)?;
+        let ds = Dataset::load_with_tasks(dir, scn.task_set().as_ref().clone())?;
+        Ok(Recordings {
+            scenario: Arc::clone(scn),
+            ..Recordings::from_blocks(ds)
+        })
+    }
+}
+
+impl RecordedScenario for PddlWorld {
+    fn read_dataset(scn: &Arc<Self>, dir: &Path) -> Result<Recordings<Self>, EvalError> {
+        check_named(scn.as_ref(), dir)?;
+        let ds = PddlDataset::load(dir, scn.scenario())?;
+        Ok(Recordings::from_pddl(ds, Arc::clone(scn)))
+    }
 }

@@ -819,6 +819,7 @@ fn to_i64(x: u64) -> i64 {
 fn store<S: Scenario>(
     conn: &mut Connection,
     db: &Path,
+    scn: &S,
     o: &Outcome<S>,
     prices: &PriceTable,
 ) -> Result<f64, EvalError> {
@@ -829,7 +830,7 @@ fn store<S: Scenario>(
         Ok(p) => (
             "ok",
             None,
-            Some(serde_json::to_string(p).map_err(|e| err(&e))?),
+            Some(stored_plan(scn, p).map_err(|e| err(&e))?),
             p.failures.len(),
         ),
         Err(e) => ("error", Some(e.clone()), None, 0),
@@ -882,6 +883,22 @@ fn store<S: Scenario>(
 /// The status of a unit that is stored but not done (its model call failed, or it was
 /// abandoned in flight): not scored, retried by the next run.
 pub const PENDING: &str = "pending";
+
+/// A plan as the database keeps it: its JSON, with its steps also in the scenario's
+/// step texts (`step_texts`), so `results.jsonl` reads the same in every scenario (a
+/// PDDL scenario's steps serialize as action and object indices).
+fn stored_plan<S: Scenario>(scn: &S, p: &PlanResultOf<S>) -> serde_json::Result<String> {
+    let mut v = serde_json::to_value(p)?;
+    if let Some(obj) = v.as_object_mut() {
+        let texts = p
+            .steps
+            .iter()
+            .map(|s| serde_json::Value::String(scn.step_text(s)))
+            .collect();
+        obj.insert("step_texts".into(), serde_json::Value::Array(texts));
+    }
+    serde_json::to_string(&v)
+}
 
 /// The recorded spend of a run's database in USD: every call record (all attempts of
 /// all units), at `prices`; cache hits and unpriced models count nothing.
@@ -1308,7 +1325,13 @@ async fn run_in<S: Scenario>(
                 });
             }
         };
-        spent += store(&mut conn, &db, &outcome, &ctx.prices)?;
+        spent += store(
+            &mut conn,
+            &db,
+            ctx.ds.scenario.as_ref(),
+            &outcome,
+            &ctx.prices,
+        )?;
         ran += 1;
         bar.inc(1);
         bar.set_message(outcome.unit.id.clone());
@@ -1326,7 +1349,7 @@ async fn run_in<S: Scenario>(
         o.records = recorder.take();
         o.call_error = Some("interrupted before the unit finished".into());
         o.plan = Err("interrupted before the unit finished".into());
-        spent += store(&mut conn, &db, &o, &ctx.prices)?;
+        spent += store(&mut conn, &db, ctx.ds.scenario.as_ref(), &o, &ctx.prices)?;
     }
     write_jsonl(&conn, &config.out)?;
     let count = |sql: &str| -> Result<usize, EvalError> {

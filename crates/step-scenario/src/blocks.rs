@@ -222,6 +222,13 @@ impl Scenario for Blocks {
         step_world::outcomes(state, step)
     }
 
+    fn params_lines(&self, params: &Self::Params) -> Vec<String> {
+        params
+            .given()
+            .map(|(side, p)| format!("{side}: {p}"))
+            .collect()
+    }
+
     fn explain(&self, state: &State, step: &StepAction) -> Option<String> {
         step_world::rules::explain(state, step).map(|v| v.to_string())
     }

@@ -187,6 +187,9 @@ pub trait Scenario: Send + Sync + 'static {
     /// Why `step` cannot be done from `state`, in the rules' words (None: it can, or
     /// the rules name no single reason).
     fn explain(&self, state: &Self::State, step: &Self::Step) -> Option<String>;
+    /// The assistance parameters of a step for a person to read (`step plan`), one line
+    /// per arm that takes any.
+    fn params_lines(&self, params: &Self::Params) -> Vec<String>;
     /// The outcome of `step` from `state` nearest to the task's goal (a guess of where
     /// a model's propagation goes; None when the step cannot be done).
     fn best_outcome(

@@ -314,6 +314,19 @@ impl Scenario for PddlWorld {
             .collect()
     }
 
+    /// `ARM: ground action` for each arm that acts.
+    fn params_lines(&self, params: &Self::Params) -> Vec<String> {
+        let arms = &self.inner.view.arms;
+        params
+            .iter()
+            .enumerate()
+            .filter_map(|(i, a)| {
+                let name = arms.get(i).map_or("arm", |arm| arm.name.as_str());
+                a.as_ref().map(|a| format!("{name}: {a}"))
+            })
+            .collect()
+    }
+
     fn explain(&self, state: &ViewState, step: &Step) -> Option<String> {
         let (world, view) = (&self.inner.world, &self.inner.view);
         let Some(atoms) = self.atoms(state) else {

@@ -144,6 +144,9 @@ impl Scenario for LosesTheRightArm {
     fn outcomes(&self, s: &State, a: &StepAction) -> Vec<(Self::Params, State)> {
         self.0.outcomes(s, a)
     }
+    fn params_lines(&self, p: &step_world::AssistanceParams) -> Vec<String> {
+        self.0.params_lines(p)
+    }
     fn explain(&self, s: &State, a: &StepAction) -> Option<String> {
         self.0.explain(s, a)
     }

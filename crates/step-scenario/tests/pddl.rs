@@ -70,6 +70,10 @@ fn texts_rules_and_parameters_are_blocksworlds() {
     let stack = w.parse_step("Stack block a on block b").unwrap();
     let (p, on_b) = w.outcomes(held, &stack).remove(0);
     assert_eq!(p, vec![Some("(stack a b)".to_string())]);
+    // the parameters as `step plan` prints them: the arm, its ground action
+    let arm = w.scenario().view.arms[0].name.clone();
+    assert_eq!(w.params_lines(&p), vec![format!("{arm}: (stack a b)")]);
+    assert!(w.params_lines(&vec![None]).is_empty());
     assert_eq!(
         w.state_compact(&on_b).lines().next(),
         Some("block a: block b")

@@ -17,3 +17,16 @@ pub fn copy_tree(src: &Path, dst: &Path) {
         }
     }
 }
+
+/// Runs the `step` binary with `args`.
+pub fn step(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_step"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// Output bytes as text.
+pub fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
