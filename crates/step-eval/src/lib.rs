@@ -4,6 +4,9 @@
 //! planners on them, executes their plans against the rules from the *true* state and
 //! scores them, and writes the paper's tables.
 //!
+//! * [`recorded`] — the recorded instances of any scenario's dataset ([`recorded::Recordings`]),
+//!   read with the scenario `--scenario` or the dataset's `dataset.json` names; the
+//!   evaluation below is generic over the scenario, dispatched once by [`with_recordings!`].
 //! * [`handover`] — cut an instance at `x` % completion (`k = round(x·n/100)`, clamped to
 //!   `1..n−1`) into a [`step_planner::HandOver`]: `A_1..A_k` and `I_k`, nothing else (the
 //!   truth stays here, for the scorer; the oracle and the ablations are handed the true
