@@ -307,3 +307,81 @@ fn bench_latency_runs_on_blocksworld() {
         );
     }
 }
+
+#[test]
+fn a_teams_own_scenario_folder_runs_the_evaluation_without_rust() {
+    let tmp = tempfile::tempdir().unwrap();
+    // A cell of one's own: Blocksworld's files under another name, in a folder.
+    let cell = tmp.path().join("my-cell");
+    common::copy_tree(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/blocksworld"),
+        &cell,
+    );
+    let manifest = cell.join("scenario.json");
+    let mut m: Value = serde_json::from_str(&std::fs::read_to_string(&manifest).unwrap()).unwrap();
+    m["name"] = "my-cell".into();
+    std::fs::write(&manifest, m.to_string()).unwrap();
+    let tasks = cell.join("tasks.json");
+    let mut t: Value = serde_json::from_str(&std::fs::read_to_string(&tasks).unwrap()).unwrap();
+    t["scenario"] = "my-cell".into();
+    std::fs::write(&tasks, t.to_string()).unwrap();
+    let cell_s = cell.to_str().unwrap();
+    let ds = tmp.path().join("ds");
+    let out = step(&[
+        "dataset",
+        "generate",
+        "--scenario",
+        cell_s,
+        "--instances",
+        "8",
+        "--width",
+        "160",
+        "--height",
+        "120",
+        "--out",
+        ds.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let ds_s = ds.to_str().unwrap();
+    // Without its folder the dataset's scenario cannot be found by name: said, with the way.
+    let run = tmp.path().join("run");
+    let run_s = run.to_str().unwrap();
+    let out = step(&[
+        "eval",
+        "--dataset",
+        ds_s,
+        "--out",
+        run_s,
+        "--model",
+        "oracle",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("dataset.json") && err.contains("`my-cell`") && err.contains("--scenario DIR"),
+        "{err}"
+    );
+    // With it, the evaluation runs and the report names the cell.
+    let out = step(&[
+        "eval",
+        "--dataset",
+        ds_s,
+        "--scenario",
+        cell_s,
+        "--out",
+        run_s,
+        "--model",
+        "sim,oracle",
+        "--completion",
+        "50",
+        "--quiet",
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let out = step(&["report", run_s]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stdout).contains("on scenario `my-cell`"),
+        "{}",
+        text(&out.stdout)
+    );
+}

@@ -108,6 +108,18 @@ pub enum EvalError {
         /// What is wrong.
         message: String,
     },
+    /// A dataset of a scenario that is not built in, read without `--scenario DIR`.
+    #[error(
+        "{file}: the dataset is of scenario `{name}`, which is not built in (built in: {known}): give its folder with --scenario DIR"
+    )]
+    ScenarioNotBuiltIn {
+        /// The dataset's `dataset.json`.
+        file: String,
+        /// The scenario it names.
+        name: String,
+        /// The built-in scenarios.
+        known: String,
+    },
     /// A dataset of another scenario than the one asked for.
     #[error("{file}: the dataset is of scenario `{recorded}`, but --scenario gives `{given}`")]
     ScenarioMismatch {

@@ -292,7 +292,20 @@ pub fn dataset_scenario(dir: &Path, scenario: Option<&str>) -> Result<AnyScenari
         (None, Some(r)) if r == BLOCKS_SCENARIO => None,
         (None, Some(r)) => Some(r),
     };
-    let loaded = AnyScenario::find(arg)?;
+    let loaded = match AnyScenario::find(arg) {
+        // A scenario of one's own is found by its folder, not by the name the dataset
+        // records: say so.
+        Err(EvalError::ScenarioDir(step_pddl::ScenarioError::Unknown { name, known }))
+            if scenario.is_none() =>
+        {
+            return Err(EvalError::ScenarioNotBuiltIn {
+                file: dir.join(META_FILE).display().to_string(),
+                name,
+                known,
+            });
+        }
+        other => other?,
+    };
     if let Some(recorded) = recorded
         && loaded.name() != recorded
     {
