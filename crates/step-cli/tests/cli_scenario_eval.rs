@@ -221,20 +221,23 @@ fn plan_takes_a_blocksworld_hand_over_from_a_dataset_or_an_actions_file() {
     let file = tmp.path().join("actions.txt");
     std::fs::write(&file, actions.join("\n") + "\n").unwrap();
     let image = ds.join(inst["images"][k].as_str().unwrap());
-    let out = step(&[
-        "plan",
-        "--scenario",
-        "blocksworld",
-        "--actions",
-        file.to_str().unwrap(),
-        "--image",
-        image.to_str().unwrap(),
-        "--scenes",
-        ds_s,
-        "--model",
-        "sim",
-        "--json",
-    ]);
+    let plan_file = || {
+        step(&[
+            "plan",
+            "--scenario",
+            "blocksworld",
+            "--actions",
+            file.to_str().unwrap(),
+            "--image",
+            image.to_str().unwrap(),
+            "--scenes",
+            ds_s,
+            "--model",
+            "sim",
+            "--json",
+        ])
+    };
+    let out = plan_file();
     assert!(out.status.success(), "{}", text(&out.stderr));
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(v["result"]["task"].is_string(), "{v}");
@@ -244,19 +247,7 @@ fn plan_takes_a_blocksworld_hand_over_from_a_dataset_or_an_actions_file() {
         format!("{}\nLeft: grasp block 1 | Right: idle\n", actions[0]),
     )
     .unwrap();
-    let out = step(&[
-        "plan",
-        "--scenario",
-        "blocksworld",
-        "--actions",
-        file.to_str().unwrap(),
-        "--image",
-        image.to_str().unwrap(),
-        "--scenes",
-        ds_s,
-        "--model",
-        "sim",
-    ]);
+    let out = plan_file();
     assert_eq!(out.status.code(), Some(2));
     let err = text(&out.stderr);
     assert!(
