@@ -264,7 +264,7 @@ fn run_in<S: PlanScenario>(args: &PlanArgs, method: Method, scn: &Arc<S>) -> Res
         std::fs::write(path, png).with_context(|| format!("cannot write {}", path.display()))?;
     }
     if args.json {
-        let v = step_eval::plan::plan_json(&result, &summary, wall);
+        let v = step_eval::plan::plan_json_of(scn.as_ref(), &result, &summary, wall)?;
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         print_human(scn.as_ref(), &result, &summary, wall);

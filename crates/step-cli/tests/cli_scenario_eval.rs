@@ -198,6 +198,12 @@ fn plan_takes_a_blocksworld_hand_over_from_a_dataset_or_an_actions_file() {
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["result"]["task"], inst["task"]);
     assert_eq!(v["result"]["d_t"].as_array().unwrap().last().unwrap(), 0);
+    let texts = v["result"]["step_texts"].as_array().unwrap();
+    assert_eq!(texts.len(), v["result"]["steps"].as_array().unwrap().len());
+    assert!(
+        texts.iter().all(|t| t.as_str().unwrap().contains("block ")),
+        "{v}"
+    );
     // In words, with the parameters named by arm and ground action.
     let out = step(&[
         "plan",

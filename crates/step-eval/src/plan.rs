@@ -2,9 +2,12 @@
 //! `step serve`'s `POST /v1/plan` answers, built here once so the two cannot drift.
 //!
 //! ```text
-//! { "result": PlanResult, "calls": { calls, cache_hits, errors, tokens_in, tokens_out,
-//!   cost_usd, critical_path_ms, total_latency_ms }, "wall_ms": u64 }
+//! { "result": PlanResult + "step_texts", "calls": { calls, cache_hits, errors, tokens_in,
+//!   tokens_out, cost_usd, critical_path_ms, total_latency_ms }, "wall_ms": u64 }
 //! ```
+//!
+//! [`plan_json_of`] writes it; `step_texts` are the plan's steps in the scenario's step
+//! texts ([`plan_value`]).
 //!
 //! `wall_ms`, `calls.critical_path_ms` and `calls.total_latency_ms` are wall-clock
 //! figures ([`WALL_CLOCK_FIELDS`]); everything else is a function of the hand-over, the
@@ -47,6 +50,38 @@ where
         "calls": calls_json(summary),
         "wall_ms": u64::try_from(wall.as_millis()).unwrap_or(u64::MAX),
     })
+}
+
+/// A plan of scenario `S` as JSON, with its steps also in the scenario's step texts
+/// (`step_texts`): a PDDL scenario's steps serialize as action and object indices, so
+/// the texts make results and `step plan --json` read the same in every scenario.
+pub fn plan_value<S: step_scenario::Scenario>(
+    scn: &S,
+    plan: &step_planner::PlanResultOf<S>,
+) -> serde_json::Result<Value> {
+    let mut v = serde_json::to_value(plan)?;
+    if let Some(obj) = v.as_object_mut() {
+        let texts = plan
+            .steps
+            .iter()
+            .map(|s| Value::String(scn.step_text(s)))
+            .collect();
+        obj.insert("step_texts".into(), Value::Array(texts));
+    }
+    Ok(v)
+}
+
+/// [`plan_json`] of a plan of scenario `S`, its result with `step_texts`
+/// ([`plan_value`]).
+pub fn plan_json_of<S: step_scenario::Scenario>(
+    scn: &S,
+    result: &step_planner::PlanResultOf<S>,
+    summary: &CallSummary,
+    wall: Duration,
+) -> serde_json::Result<Value> {
+    let mut v = plan_json(result, summary, wall);
+    v["result"] = plan_value(scn, result)?;
+    Ok(v)
 }
 
 /// The options of `step plan` that shape the pipeline, with its defaults.

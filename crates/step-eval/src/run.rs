@@ -888,16 +888,7 @@ pub const PENDING: &str = "pending";
 /// step texts (`step_texts`), so `results.jsonl` reads the same in every scenario (a
 /// PDDL scenario's steps serialize as action and object indices).
 fn stored_plan<S: Scenario>(scn: &S, p: &PlanResultOf<S>) -> serde_json::Result<String> {
-    let mut v = serde_json::to_value(p)?;
-    if let Some(obj) = v.as_object_mut() {
-        let texts = p
-            .steps
-            .iter()
-            .map(|s| serde_json::Value::String(scn.step_text(s)))
-            .collect();
-        obj.insert("step_texts".into(), serde_json::Value::Array(texts));
-    }
-    serde_json::to_string(&v)
+    serde_json::to_string(&crate::plan::plan_value(scn, p)?)
 }
 
 /// The recorded spend of a run's database in USD: every call record (all attempts of
