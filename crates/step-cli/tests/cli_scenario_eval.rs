@@ -124,7 +124,7 @@ fn eval_takes_the_scenario_from_the_dataset_and_refuses_another() {
         "--model",
         "sim,oracle",
         "--methods",
-        "step,hybrid",
+        "step,step-verified,hybrid",
         "--completion",
         "50",
         "--rollouts",
@@ -150,6 +150,40 @@ fn eval_takes_the_scenario_from_the_dataset_and_refuses_another() {
         .any(|w| plan_text.contains(w)),
         "{plan_text}"
     );
+    // step-verified's rejections (the rules checking Blocksworld's steps) are counted in
+    // the report as in the results.
+    let rejected: usize = results
+        .iter()
+        .filter(|r| r["method"] == "step-verified")
+        .flat_map(|r| r["plan"]["rollouts"].as_array().unwrap().clone())
+        .map(|t| t["verification"].as_array().map_or(0, Vec::len))
+        .sum();
+    assert!(
+        rejected > 0,
+        "no step was rejected: the check below would prove nothing"
+    );
+    let out = step(&["report", run.to_str().unwrap(), "--json"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let report: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let table = report["tables"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["name"] == "verification")
+        .unwrap();
+    let col = table["columns"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .position(|c| c == "Rejected steps")
+        .unwrap();
+    let in_report: u64 = table["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|row| row[col].as_u64().unwrap())
+        .sum();
+    assert_eq!(in_report, rejected as u64);
     // The block world's scenario given for a Blocksworld dataset: refused, naming the
     // dataset's file and both scenarios.
     let out = step(&[

@@ -198,7 +198,15 @@ struct PlanFailures {
 #[derive(Deserialize)]
 struct TraceVerification {
     #[serde(default)]
-    verification: Vec<step_planner::Verification>,
+    verification: Vec<StepRejected>,
+}
+
+/// The part of a stored verification the report needs: whether the rollout re-asked
+/// (its step is the scenario's, so it is not read).
+#[derive(Deserialize)]
+struct StepRejected {
+    #[serde(default)]
+    reasked: bool,
 }
 
 /// Aggregates of a group of units.
