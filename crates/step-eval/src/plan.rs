@@ -9,13 +9,22 @@
 //! `wall_ms`, `calls.critical_path_ms` and `calls.total_latency_ms` are wall-clock
 //! figures ([`WALL_CLOCK_FIELDS`]); everything else is a function of the hand-over, the
 //! options and the model's answers.
+//!
+//! In any scenario, [`plan_json_in`] writes the result in the scenario's own words
+//! ([`result_view`]): steps as its step texts, states as its JSON view (what the model
+//! reads and writes), parameters as they serialize. For the block world that is exactly
+//! [`plan_json`].
 
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 use step_llm::CallSummary;
-use step_planner::{PipelineConfig, PlanResult, Propagation, Schedule, StateEstimation, StateText};
+use step_planner::{
+    PipelineConfig, PlanResult, PlanResultOf, Propagation, RolloutTrace, RolloutTraceOf, Schedule,
+    StateEstimation, StateText, Verification,
+};
+use step_scenario::Scenario;
 
 /// The fields of [`plan_json`] that measure time rather than the plan, as JSON pointers.
 pub const WALL_CLOCK_FIELDS: [&str; 3] = [
@@ -40,6 +49,76 @@ pub fn plan_json(result: &PlanResult, summary: &CallSummary, wall: Duration) -> 
         "calls": calls_json(summary),
         "wall_ms": u64::try_from(wall.as_millis()).unwrap_or(u64::MAX),
     })
+}
+
+/// The result JSON of a planned hand-over of any scenario, the result in the scenario's
+/// own words ([`result_view`]); for the block world, exactly [`plan_json`].
+pub fn plan_json_in<S: Scenario>(
+    scenario: &S,
+    result: &PlanResultOf<S>,
+    summary: &CallSummary,
+    wall: Duration,
+) -> Value {
+    json!({
+        "result": result_view(scenario, result),
+        "calls": calls_json(summary),
+        "wall_ms": u64::try_from(wall.as_millis()).unwrap_or(u64::MAX),
+    })
+}
+
+/// A state in the scenario's JSON view (`{"block 1": {...}}`, `{"block a": {...}}`).
+pub fn state_view<S: Scenario>(scenario: &S, state: &S::State) -> Value {
+    let text = scenario.state_json(state);
+    serde_json::from_str(&text).unwrap_or(Value::String(text))
+}
+
+/// A rollout trace in the scenario's own words: steps as texts, states as JSON views.
+pub fn trace_view<S: Scenario>(scenario: &S, t: &RolloutTraceOf<S>) -> RolloutTrace<Value, String> {
+    let text = |s: &S::Step| scenario.step_text(s);
+    RolloutTrace {
+        history_len: t.history_len,
+        predicted: t.predicted.iter().map(text).collect(),
+        states: t.states.iter().map(|s| state_view(scenario, s)).collect(),
+        descriptions: t.descriptions.clone(),
+        d_t: t.d_t.clone(),
+        kept: t.kept,
+        stopped_early: t.stopped_early,
+        rejected: t.rejected.clone(),
+        verification: t
+            .verification
+            .iter()
+            .map(|v| Verification {
+                step: v.step,
+                action: text(&v.action),
+                violation: v.violation.clone(),
+                dropped: v.dropped.iter().map(text).collect(),
+                reasked: v.reasked,
+            })
+            .collect(),
+    }
+}
+
+/// A plan result in the scenario's own words: steps as its step texts, states as its
+/// JSON view, the parameters as they are. The block world's result serializes to the
+/// same JSON either way.
+pub fn result_view<S: Scenario>(
+    scenario: &S,
+    r: &PlanResultOf<S>,
+) -> PlanResult<Value, String, S::Params> {
+    PlanResult {
+        method: r.method.clone(),
+        task: r.task.clone(),
+        state: r.state.as_ref().map(|s| state_view(scenario, s)),
+        steps: r.steps.iter().map(|s| scenario.step_text(s)).collect(),
+        states: r.states.iter().map(|s| state_view(scenario, s)).collect(),
+        params: r.params.clone(),
+        flags: r.flags.clone(),
+        d_t: r.d_t.clone(),
+        rollouts: r.rollouts.iter().map(|t| trace_view(scenario, t)).collect(),
+        failures: r.failures.clone(),
+        options: r.options.clone(),
+        label: r.label.clone(),
+    }
 }
 
 /// The options of `step plan` that shape the pipeline, with its defaults.
@@ -131,5 +210,49 @@ mod tests {
             .to_string();
         assert!(e.contains("unknown propagation `sideways`"), "{e}");
         assert!(serde_json::from_str::<PlanOptions>(r#"{"rollout": 2}"#).is_err());
+    }
+
+    #[test]
+    fn the_block_worlds_result_in_its_own_words_is_its_serialization() {
+        let tasks = std::sync::Arc::new(step_world::TaskSet::builtin().unwrap());
+        let blocks = step_scenario::Blocks::new(tasks.clone());
+        let goal = tasks.tasks[0].goal;
+        let step: step_world::StepAction = "Left: Pick block 1 | Right: Idle".parse().unwrap();
+        let r = PlanResult {
+            method: "step".into(),
+            task: Some(tasks.tasks[0].name.clone()),
+            state: Some(goal),
+            steps: vec![step],
+            states: vec![goal, goal],
+            params: vec![Some(step_world::AssistanceParams::NONE), None],
+            flags: vec![0],
+            d_t: vec![0, 0],
+            rollouts: vec![RolloutTrace {
+                history_len: 2,
+                predicted: vec![step, step],
+                states: vec![goal],
+                descriptions: vec!["nothing moves".into()],
+                d_t: vec![0],
+                kept: 1,
+                stopped_early: true,
+                rejected: vec![1],
+                verification: vec![Verification {
+                    step: 1,
+                    action: step,
+                    violation: "no".into(),
+                    dropped: vec![step],
+                    reasked: false,
+                }],
+            }],
+            failures: Vec::new(),
+            options: [("rollouts".to_string(), "3".to_string())].into(),
+            label: "simulated model".into(),
+        };
+        let summary = CallSummary::default();
+        let wall = Duration::from_millis(7);
+        assert_eq!(
+            plan_json_in(&blocks, &r, &summary, wall),
+            plan_json(&r, &summary, wall)
+        );
     }
 }
