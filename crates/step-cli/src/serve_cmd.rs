@@ -9,9 +9,9 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use step_llm::{StepConfig, process_env};
-use step_serve::{AppState, Limits, ServeConfig, Token};
-use step_sim::dataset::Dataset;
-use step_world::TaskSet;
+use step_serve::{AnyServeConfig, AppState, Limits, ServeConfig, ServedScenario, Token};
+
+use crate::scenario_arg::ScenarioArg;
 
 /// What `step serve` and `step bench serve` share: what is served, and how.
 #[derive(clap::Args, Debug, Clone)]
@@ -21,9 +21,12 @@ pub struct ServeArgs {
     #[arg(long, default_value = "sim")]
     pub model: String,
     /// A dataset: the images `sim` can see, the example pool, and the instances the page
-    /// offers.
+    /// offers. Its `dataset.json` names its scenario, which is then served.
     #[arg(long)]
     pub scenes: Option<PathBuf>,
+    /// The scenario served (with --scenes: it must be the dataset's).
+    #[command(flatten)]
+    pub scenario: ScenarioArg,
     /// Config file (default: $STEP_CONFIG, ./step.toml, the built-in profiles).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -94,8 +97,8 @@ fn seconds(flag: &str, s: f64) -> Result<Duration> {
     Ok(Duration::from_secs_f64(s))
 }
 
-fn config(a: &ServeArgs) -> Result<ServeConfig> {
-    let tasks = Arc::new(TaskSet::builtin()?);
+/// The served scenario (the dataset's, with `--scenes`) and what is served, checked.
+fn config(a: &ServeArgs) -> Result<AnyServeConfig> {
     let step_config = StepConfig::discover(a.config.as_deref())?;
     let known =
         a.model == "sim" || a.model == "oracle" || step_config.profiles.contains_key(&a.model);
@@ -122,7 +125,29 @@ fn config(a: &ServeArgs) -> Result<ServeConfig> {
             bail!("{flag}: must be at least 1");
         }
     }
-    let mut c = ServeConfig::new(tasks, step_config);
+    let plan_timeout = seconds("--timeout", a.timeout)?;
+    let any = AnyServeConfig::open(
+        a.scenes.as_deref(),
+        a.scenario.scenario.as_deref(),
+        step_config,
+    )?;
+    if a.scenes.is_none() && a.model == "sim" {
+        eprintln!(
+            "note: no --scenes: the simulated model sees no image and the page offers no instances"
+        );
+    }
+    Ok(match any {
+        AnyServeConfig::Blocks(c) => AnyServeConfig::Blocks(settle(c, a, plan_timeout)),
+        AnyServeConfig::Pddl(c) => AnyServeConfig::Pddl(settle(c, a, plan_timeout)),
+    })
+}
+
+/// The flags' model, latency and limits on a scenario's configuration.
+fn settle<S: ServedScenario>(
+    mut c: ServeConfig<S>,
+    a: &ServeArgs,
+    plan_timeout: Duration,
+) -> ServeConfig<S> {
     c.env = Arc::new(process_env);
     c.default_model = a.model.clone();
     c.sim_latency = a.sim_latency;
@@ -131,18 +156,10 @@ fn config(a: &ServeArgs) -> Result<ServeConfig> {
         max_image_bytes: a.max_image,
         max_steps: a.max_steps,
         max_concurrent_plans: a.max_concurrent,
-        plan_timeout: seconds("--timeout", a.timeout)?,
+        plan_timeout,
         retry_after_secs: 1,
     };
-    if let Some(dir) = &a.scenes {
-        let ds = Dataset::load(dir).with_context(|| format!("{}", dir.display()))?;
-        c = c.with_dataset(ds)?;
-    } else if a.model == "sim" {
-        eprintln!(
-            "note: no --scenes: the simulated model sees no image and the page offers no instances"
-        );
-    }
-    Ok(c)
+    c
 }
 
 /// Serves until SIGTERM or Ctrl-C, then lets the plans in flight finish within
@@ -162,10 +179,21 @@ pub fn run_serve(a: &ServeCmdArgs) -> Result<i32> {
             "--addr {addr} is reachable from other machines: give --token (or STEP_SERVE_TOKEN) so every request must carry it"
         );
     }
-    let mut c = config(&a.serve)?;
+    let any = config(&a.serve)?;
+    let grace = seconds("--grace", a.grace)?;
+    step_serve::with_serve_config!(any, c => serve(c, addr, a, token, grace))
+}
+
+/// `step serve` in one scenario.
+fn serve<S: ServedScenario>(
+    mut c: ServeConfig<S>,
+    addr: SocketAddr,
+    a: &ServeCmdArgs,
+    token: Option<Token>,
+    grace: Duration,
+) -> Result<i32> {
     c.token = token;
     c.cors_origin = a.cors.clone();
-    let grace = seconds("--grace", a.grace)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -184,7 +212,8 @@ pub fn run_serve(a: &ServeCmdArgs) -> Result<i32> {
         let mut out = std::io::stdout();
         writeln!(
             out,
-            "step serve: listening on http://{bound} (model {}; the page is at http://{bound}/); SIGTERM or Ctrl-C to stop",
+            "step serve: listening on http://{bound} (scenario {}, model {}; the page is at http://{bound}/); SIGTERM or Ctrl-C to stop",
+            state.config().scenario.name(),
             state.config().default_model
         )?;
         out.flush()?;
@@ -217,7 +246,7 @@ pub fn run_serve(a: &ServeCmdArgs) -> Result<i32> {
 
 /// `step bench serve`: the load test; prints its report.
 pub fn run_bench(a: &BenchServeArgs) -> Result<i32> {
-    let c = config(&a.serve)?;
+    let any = config(&a.serve)?;
     let method: step_planner::Method = a.method.parse().map_err(anyhow::Error::msg)?;
     if a.clients == 0 || a.requests == 0 {
         bail!("--clients and --requests: at least 1 each");
@@ -226,12 +255,12 @@ pub fn run_bench(a: &BenchServeArgs) -> Result<i32> {
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    let r = runtime.block_on(step_serve::bench::load(
+    let r = step_serve::with_serve_config!(any, c => runtime.block_on(step_serve::bench::load(
         c,
         a.clients,
         a.requests,
         method.as_str(),
-    ))?;
+    )))?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {

@@ -13,11 +13,10 @@ use base64::Engine as _;
 use serde::Deserialize;
 use serde_json::{Value, json};
 use step_planner::{Method, Propagation, Schedule, StateEstimation, StateText};
-use step_sim::render::{RenderOptions, render_state_png};
-use step_world::State as WorldState;
+use step_sim::render::RenderOptions;
 
-use crate::AppState;
 use crate::error::ApiError;
+use crate::{AppState, ServedScenario};
 
 /// The operator page: one HTML file with its script, no build step.
 pub(crate) const PAGE: &str = include_str!("page/index.html");
@@ -26,14 +25,16 @@ pub(crate) async fn page() -> Html<&'static str> {
     Html(PAGE)
 }
 
-pub(crate) async fn health(State(state): State<Arc<AppState>>) -> Json<Value> {
+pub(crate) async fn health<S: ServedScenario>(
+    State(state): State<Arc<AppState<S>>>,
+) -> Json<Value> {
     Json(json!({
         "status": if state.draining() { "draining" } else { "ok" },
         "plans_in_flight": state.plans_in_flight(),
     }))
 }
 
-pub(crate) async fn metrics(State(state): State<Arc<AppState>>) -> Response {
+pub(crate) async fn metrics<S: ServedScenario>(State(state): State<Arc<AppState<S>>>) -> Response {
     (
         [(
             header::CONTENT_TYPE,
@@ -44,25 +45,23 @@ pub(crate) async fn metrics(State(state): State<Arc<AppState>>) -> Response {
         .into_response()
 }
 
-pub(crate) async fn openapi() -> Json<Value> {
-    Json(crate::openapi::document())
+/// The document, with the served scenario's state schema.
+pub(crate) async fn openapi<S: ServedScenario>(
+    State(state): State<Arc<AppState<S>>>,
+) -> Json<Value> {
+    Json(crate::openapi::document_for(state.config.scenario.as_ref()))
 }
 
-/// As `step domain tasks --json`.
-pub(crate) async fn tasks(State(state): State<Arc<AppState>>) -> Json<Value> {
-    let v: Vec<Value> = state
-        .config
-        .tasks
-        .tasks
-        .iter()
-        .map(|t| json!({"name": t.name, "description": t.description, "goal": t.goal}))
-        .collect();
-    Json(Value::Array(v))
+/// As `step domain tasks --json` (with the served `--scenario`).
+pub(crate) async fn tasks<S: ServedScenario>(State(state): State<Arc<AppState<S>>>) -> Json<Value> {
+    Json(Value::Array(state.config.scenario.tasks_json()))
 }
 
-/// As `step domain schema`.
-pub(crate) async fn schema() -> Json<Value> {
-    Json(step_world::schema::state_schema())
+/// As `step domain schema` (with the served `--scenario`).
+pub(crate) async fn schema<S: ServedScenario>(
+    State(state): State<Arc<AppState<S>>>,
+) -> Json<Value> {
+    Json(state.config.scenario.state_schema())
 }
 
 fn forms<T: std::fmt::Display>(all: &[T]) -> Vec<String> {
@@ -70,7 +69,9 @@ fn forms<T: std::fmt::Display>(all: &[T]) -> Vec<String> {
 }
 
 /// What a request may name: methods, models, schedules and modes, and the limits.
-pub(crate) async fn options(State(state): State<Arc<AppState>>) -> Json<Value> {
+pub(crate) async fn options<S: ServedScenario>(
+    State(state): State<Arc<AppState<S>>>,
+) -> Json<Value> {
     let c = &state.config;
     let l = &c.limits;
     let simulated: Vec<&String> = c
@@ -80,7 +81,23 @@ pub(crate) async fn options(State(state): State<Arc<AppState>>) -> Json<Value> {
         .filter(|(_, p)| p.simulated)
         .map(|(n, _)| n)
         .collect();
+    let scenario = c.scenario.as_ref();
+    // A step to show as the form of one: the served dataset's first, else the idle step.
+    let step_example = c
+        .dataset
+        .as_ref()
+        .and_then(|d| d.evaluated().find_map(|i| i.actions.first().cloned()))
+        .or_else(|| scenario.idle_step())
+        .map(|s| scenario.step_text(&s));
     Json(json!({
+        "scenario": {
+            "name": scenario.name(),
+            "renderer": scenario.renderer(),
+            "arms": scenario.arm_names(),
+            "objects": (0..scenario.objects().len()).map(|i| scenario.object_key(i)).collect::<Vec<_>>(),
+            "tasks": scenario.task_names(),
+            "step_example": step_example,
+        },
         "methods": forms(Method::ALL),
         "models": state.model_names(),
         "default_model": c.default_model,
@@ -111,7 +128,9 @@ fn no_dataset() -> ApiError {
 
 /// The served dataset's instances: id, operator and length (not the task: that is the
 /// scorer's).
-pub(crate) async fn instances(State(state): State<Arc<AppState>>) -> Result<Json<Value>, ApiError> {
+pub(crate) async fn instances<S: ServedScenario>(
+    State(state): State<Arc<AppState<S>>>,
+) -> Result<Json<Value>, ApiError> {
     let ds = state.config.dataset.as_ref().ok_or_else(no_dataset)?;
     let v: Vec<Value> = ds
         .instances
@@ -129,8 +148,8 @@ pub(crate) struct CompletionQuery {
 
 /// The hand-over of one instance at `?completion=` % (default 50): its steps so far and
 /// its image, as a plan request takes them.
-pub(crate) async fn instance(
-    State(state): State<Arc<AppState>>,
+pub(crate) async fn instance<S: ServedScenario>(
+    State(state): State<Arc<AppState<S>>>,
     Path(id): Path<String>,
     Query(q): Query<CompletionQuery>,
 ) -> Result<Json<Value>, ApiError> {
@@ -146,7 +165,8 @@ pub(crate) async fn instance(
     step_eval::options::check_completion(completion).map_err(crate::plan::option_error)?;
     let h = step_eval::handover::hand_over(ds.as_ref(), inst, completion)
         .map_err(|e| ApiError::bad_request(e.to_string()))?;
-    let steps: Vec<String> = h.actions.iter().map(ToString::to_string).collect();
+    let scenario = ds.scenario.as_ref();
+    let steps: Vec<String> = h.actions.iter().map(|s| scenario.step_text(s)).collect();
     Ok(Json(json!({
         "id": inst.id,
         "completion": completion,
@@ -165,9 +185,12 @@ struct RenderRequest {
     height: Option<u32>,
 }
 
-/// A state (SPEC JSON) → the camera's view of it, as PNG (a state that breaks a rule is
-/// 400, naming the rule).
-pub(crate) async fn render(body: Result<Bytes, BytesRejection>) -> Result<Response, ApiError> {
+/// A state (the scenario's JSON view) → the camera's view of it, as PNG, drawn by the
+/// scenario's renderer (a state that breaks a rule is 400, naming the rule).
+pub(crate) async fn render<S: ServedScenario>(
+    State(state): State<Arc<AppState<S>>>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Response, ApiError> {
     let body = body.map_err(|e| {
         if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
             ApiError::too_large("the body is over the cap")
@@ -177,13 +200,6 @@ pub(crate) async fn render(body: Result<Bytes, BytesRejection>) -> Result<Respon
     })?;
     let req: RenderRequest =
         serde_json::from_slice(&body).map_err(|e| ApiError::bad_request(format!("body: {e}")))?;
-    let state = WorldState::from_json(&req.state.to_string())
-        .map_err(|e| ApiError::bad_request(format!("state: {e}")))?;
-    // An estimated state may break the rules (a model's perception error); the renderer
-    // lays out legal states only, so the answer names the rule.
-    state
-        .validate()
-        .map_err(|e| ApiError::bad_request(format!("state: {e}: it cannot be drawn")))?;
     let (width, height) = (req.width.unwrap_or(320), req.height.unwrap_or(240));
     if !(16..=1920).contains(&width) || !(16..=1440).contains(&height) {
         return Err(ApiError::bad_request(
@@ -192,15 +208,18 @@ pub(crate) async fn render(body: Result<Bytes, BytesRejection>) -> Result<Respon
     }
     let opts = RenderOptions { width, height };
     // Rendering is CPU work: off the async threads.
-    let png = tokio::task::spawn_blocking(move || render_state_png(&state, &opts))
+    let scenario = state.config.scenario.clone();
+    let png = tokio::task::spawn_blocking(move || scenario.render_png(&req.state, &opts))
         .await
         .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?
-        .map_err(|e| ApiError::bad_request(format!("state: cannot be drawn: {e}")))?;
+        .map_err(|e| ApiError::bad_request(e.to_string()))?;
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 
 /// A CORS preflight: answered for the configured origin only.
-pub(crate) async fn preflight(State(state): State<Arc<AppState>>) -> Response {
+pub(crate) async fn preflight<S: ServedScenario>(
+    State(state): State<Arc<AppState<S>>>,
+) -> Response {
     match &state.config.cors_origin {
         None => ApiError::new(
             StatusCode::FORBIDDEN,

@@ -17,7 +17,7 @@ use serde_json::json;
 use step_eval::EvalError;
 use tokio::net::TcpListener;
 
-use crate::{AppState, ServeConfig};
+use crate::{AppState, ServeConfig, ServedScenario};
 
 /// What was measured.
 #[derive(Debug, Clone, Serialize)]
@@ -85,8 +85,8 @@ pub enum BenchError {
 }
 
 /// Runs the load test against the service for `config` (see the module docs).
-pub async fn load(
-    config: ServeConfig,
+pub async fn load<S: ServedScenario>(
+    config: ServeConfig<S>,
     clients: usize,
     requests: usize,
     method: &str,
@@ -95,7 +95,7 @@ pub async fn load(
     let mut bodies = Vec::new();
     for inst in ds.evaluated().filter(|i| i.len() >= 2) {
         let h = step_eval::handover::hand_over(ds.as_ref(), inst, 50)?;
-        let steps: Vec<String> = h.actions.iter().map(ToString::to_string).collect();
+        let steps: Vec<String> = h.actions.iter().map(|s| ds.scenario.step_text(s)).collect();
         let body = json!({
             "steps": steps,
             "image_png_base64": base64::engine::general_purpose::STANDARD.encode(&h.image_png),

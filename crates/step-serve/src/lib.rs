@@ -43,6 +43,7 @@ pub mod metrics;
 mod multipart;
 pub mod openapi;
 mod plan;
+pub mod scenario;
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -58,8 +59,8 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use step_eval::recorded::Recordings;
 use step_llm::{ChatModel, StepConfig};
-use step_planner::{ExamplePool, SceneIndex};
-use step_scenario::Blocks;
+use step_planner::{ExamplePoolOf, SceneIndex};
+use step_scenario::{Blocks, PddlWorld, Scenario};
 use step_sim::dataset::Dataset;
 use step_world::TaskSet;
 use tokio::sync::Semaphore;
@@ -67,6 +68,7 @@ use tokio::sync::Semaphore;
 pub use error::ApiError;
 pub use metrics::Metrics;
 pub use plan::{PlanRequest, Steps};
+pub use scenario::ServedScenario;
 
 /// Every route of the service, as (method, path): the router and the OpenAPI document
 /// are both checked against this list (tests/openapi.rs).
@@ -144,18 +146,18 @@ impl fmt::Debug for Token {
 /// environment in the binary, a map in tests.
 pub type Env = Arc<dyn Fn(&str) -> Option<String> + Send + Sync>;
 
-/// What the service serves: the tasks, the dataset the simulated model sees and the page
-/// picks instances from, the model profiles, the defaults and the limits.
-#[derive(Clone)]
-pub struct ServeConfig {
-    /// The tasks.
-    pub tasks: Arc<TaskSet>,
+/// What the service serves: the scenario (the block world unless said otherwise), the
+/// dataset the simulated model sees and the page picks instances from, the model
+/// profiles, the defaults and the limits.
+pub struct ServeConfig<S: ServedScenario = Blocks> {
+    /// The scenario: its tasks, rules, step texts, state view, prompts and renderer.
+    pub scenario: Arc<S>,
     /// The dataset of `--scenes`: its instances (the page's picker; the oracle's truth).
-    pub dataset: Option<Arc<Recordings<Blocks>>>,
+    pub dataset: Option<Arc<Recordings<S>>>,
     /// The images the simulated model can see.
-    pub scenes: Arc<SceneIndex>,
+    pub scenes: Arc<SceneIndex<S>>,
     /// The in-context examples.
-    pub pool: Arc<ExamplePool>,
+    pub pool: Arc<ExamplePoolOf<S>>,
     /// The model profiles and prices.
     pub step_config: StepConfig,
     /// Where profile keys are read from.
@@ -173,15 +175,62 @@ pub struct ServeConfig {
     pub cors_origin: Option<String>,
 }
 
-impl ServeConfig {
-    /// The built-in tasks and profiles, an empty scene index, no dataset, `sim` as the
-    /// default model and the default limits (tests and embedders fill in the rest).
-    pub fn new(tasks: Arc<TaskSet>, step_config: StepConfig) -> Self {
+impl<S: ServedScenario> Clone for ServeConfig<S> {
+    fn clone(&self) -> Self {
         Self {
-            tasks,
+            scenario: self.scenario.clone(),
+            dataset: self.dataset.clone(),
+            scenes: self.scenes.clone(),
+            pool: self.pool.clone(),
+            step_config: self.step_config.clone(),
+            env: self.env.clone(),
+            default_model: self.default_model.clone(),
+            sim_latency: self.sim_latency,
+            limits: self.limits.clone(),
+            token: self.token.clone(),
+            cors_origin: self.cors_origin.clone(),
+        }
+    }
+}
+
+impl ServeConfig<Blocks> {
+    /// The block world with `tasks`, the given profiles, an empty scene index, no
+    /// dataset, `sim` as the default model and the default limits (tests and embedders
+    /// fill in the rest).
+    pub fn new(tasks: Arc<TaskSet>, step_config: StepConfig) -> Self {
+        Self::bare(Arc::new(Blocks::new(tasks)), step_config)
+    }
+
+    /// The served block-world dataset: its instances, its images (what `sim` sees) and
+    /// its example pool.
+    pub fn with_dataset(self, ds: Dataset) -> Result<Self, step_eval::EvalError> {
+        self.with_recordings(Recordings::from_blocks(ds))
+    }
+}
+
+impl<S: ServedScenario> ServeConfig<S> {
+    /// `scenario` with the given profiles, an empty scene index, no dataset, `sim` as
+    /// the default model and the default limits. Fails if the scenario's renderer
+    /// cannot be built.
+    pub fn of_scenario(
+        scenario: Arc<S>,
+        step_config: StepConfig,
+    ) -> Result<Self, step_eval::EvalError> {
+        scenario
+            .check_renderer()
+            .map_err(|message| step_eval::EvalError::Config {
+                field: "scenario".into(),
+                message,
+            })?;
+        Ok(Self::bare(scenario, step_config))
+    }
+
+    fn bare(scenario: Arc<S>, step_config: StepConfig) -> Self {
+        Self {
+            scenario,
             dataset: None,
-            scenes: Arc::new(SceneIndex::new()),
-            pool: Arc::new(ExamplePool::new(Vec::new())),
+            scenes: Arc::new(SceneIndex::default()),
+            pool: Arc::new(ExamplePoolOf::<S>::default()),
             step_config,
             env: Arc::new(|_| None),
             default_model: "sim".into(),
@@ -193,19 +242,80 @@ impl ServeConfig {
     }
 
     /// The served dataset: its instances, its images (what `sim` sees) and its example
-    /// pool.
-    pub fn with_dataset(mut self, ds: Dataset) -> Result<Self, step_eval::EvalError> {
-        let ds = Recordings::from_blocks(ds);
+    /// pool. The scenario becomes the one the dataset is read with.
+    pub fn with_recordings(mut self, ds: Recordings<S>) -> Result<Self, step_eval::EvalError> {
         self.scenes = Arc::new(step_eval::handover::scene_index(&ds)?);
         self.pool = Arc::new(step_eval::handover::example_pool(&ds)?);
+        self.scenario = ds.scenario.clone();
         self.dataset = Some(Arc::new(ds));
         Ok(self)
     }
 }
 
+/// A service's configuration of either engine: what `step serve --scenario`,
+/// `--scenes` give. [`with_serve_config!`](crate::with_serve_config) runs generic code on
+/// it; this and that macro are the one place the service matches on the engine.
+pub enum AnyServeConfig {
+    /// The block world.
+    Blocks(ServeConfig<Blocks>),
+    /// A scenario of the generic engine.
+    Pddl(ServeConfig<PddlWorld>),
+}
+
+/// Runs `$body` with `$c` bound to the [`ServeConfig`] inside an [`AnyServeConfig`],
+/// whichever its scenario.
+#[macro_export]
+macro_rules! with_serve_config {
+    ($any:expr, $c:ident => $body:expr) => {
+        match $any {
+            $crate::AnyServeConfig::Blocks($c) => $body,
+            $crate::AnyServeConfig::Pddl($c) => $body,
+        }
+    };
+}
+
+impl AnyServeConfig {
+    /// The configuration of a service of `scenario` (`NAME|DIR`; `None`: the block world,
+    /// exactly as before scenarios existed), with `step_config`'s profiles. With a
+    /// dataset (`--scenes`), the scenario is the one its `dataset.json` names, and a
+    /// `scenario` given too must be that one ([`step_eval::recorded::open`]).
+    pub fn open(
+        scenes: Option<&std::path::Path>,
+        scenario: Option<&str>,
+        step_config: StepConfig,
+    ) -> Result<AnyServeConfig, step_eval::EvalError> {
+        use step_eval::recorded::{AnyRecordings, AnyScenario};
+        Ok(match scenes {
+            Some(dir) => match step_eval::recorded::open(dir, scenario)? {
+                AnyRecordings::Blocks(r) => AnyServeConfig::Blocks(
+                    ServeConfig::of_scenario(r.scenario.clone(), step_config)?
+                        .with_recordings(r)?,
+                ),
+                AnyRecordings::Pddl(r) => AnyServeConfig::Pddl(
+                    ServeConfig::of_scenario(r.scenario.clone(), step_config)?
+                        .with_recordings(r)?,
+                ),
+            },
+            None => match AnyScenario::find(scenario)? {
+                AnyScenario::Blocks { world, .. } => {
+                    AnyServeConfig::Blocks(ServeConfig::of_scenario(world, step_config)?)
+                }
+                AnyScenario::Pddl(world) => {
+                    AnyServeConfig::Pddl(ServeConfig::of_scenario(world, step_config)?)
+                }
+            },
+        })
+    }
+
+    /// The served scenario's name.
+    pub fn scenario_name(&self) -> &str {
+        with_serve_config!(self, c => c.scenario.name())
+    }
+}
+
 /// The service's state, built once and shared by every request.
-pub struct AppState {
-    config: ServeConfig,
+pub struct AppState<S: ServedScenario = Blocks> {
+    config: ServeConfig<S>,
     metrics: Metrics,
     slots: Arc<Semaphore>,
     draining: AtomicBool,
@@ -213,9 +323,9 @@ pub struct AppState {
     clients: Mutex<BTreeMap<String, Arc<dyn ChatModel>>>,
 }
 
-impl AppState {
+impl<S: ServedScenario> AppState<S> {
     /// The state for `config`.
-    pub fn new(config: ServeConfig) -> Arc<Self> {
+    pub fn new(config: ServeConfig<S>) -> Arc<Self> {
         let slots = Arc::new(Semaphore::new(config.limits.max_concurrent_plans.max(1)));
         Arc::new(Self {
             config,
@@ -227,7 +337,7 @@ impl AppState {
     }
 
     /// The configuration.
-    pub fn config(&self) -> &ServeConfig {
+    pub fn config(&self) -> &ServeConfig<S> {
         &self.config
     }
 
@@ -253,30 +363,37 @@ impl AppState {
 }
 
 /// The service's router (see the crate docs), built once for `state`.
-pub fn app(state: Arc<AppState>) -> Router {
+pub fn app<S: ServedScenario>(state: Arc<AppState<S>>) -> Router {
     let body_limit = state.config.limits.max_body_bytes;
     Router::new()
         .route("/", get(api::page))
-        .route("/healthz", get(api::health))
-        .route("/metrics", get(api::metrics))
-        .route("/openapi.json", get(api::openapi))
-        .route("/v1/tasks", get(api::tasks))
-        .route("/v1/schema", get(api::schema))
-        .route("/v1/options", get(api::options))
-        .route("/v1/instances", get(api::instances))
-        .route("/v1/instances/{id}", get(api::instance))
-        .route("/v1/plan", post(plan::plan).options(api::preflight))
-        .route("/v1/render", post(api::render))
+        .route("/healthz", get(api::health::<S>))
+        .route("/metrics", get(api::metrics::<S>))
+        .route("/openapi.json", get(api::openapi::<S>))
+        .route("/v1/tasks", get(api::tasks::<S>))
+        .route("/v1/schema", get(api::schema::<S>))
+        .route("/v1/options", get(api::options::<S>))
+        .route("/v1/instances", get(api::instances::<S>))
+        .route("/v1/instances/{id}", get(api::instance::<S>))
+        .route(
+            "/v1/plan",
+            post(plan::plan::<S>).options(api::preflight::<S>),
+        )
+        .route("/v1/render", post(api::render::<S>))
         .fallback(api::not_found)
         .method_not_allowed_fallback(api::method_not_allowed)
         .layer(DefaultBodyLimit::max(body_limit))
-        .layer(middleware::from_fn_with_state(state.clone(), guard))
+        .layer(middleware::from_fn_with_state(state.clone(), guard::<S>))
         .with_state(state)
 }
 
 /// Every request: the bearer token (not on `/healthz`), CORS headers when an origin is
 /// configured, and the request metrics.
-async fn guard(State(state): State<Arc<AppState>>, req: Request, next: Next) -> Response {
+async fn guard<S: ServedScenario>(
+    State(state): State<Arc<AppState<S>>>,
+    req: Request,
+    next: Next,
+) -> Response {
     let started = std::time::Instant::now();
     let route = req
         .extensions()

@@ -3,9 +3,11 @@
 //! Written here, beside the routes, and checked against them: tests/openapi.rs asserts
 //! that its paths and methods are exactly [`crate::ROUTES`], that every listed route
 //! answers (no 404 or 405) and that the document passes `openapi-spec-validator`. The
-//! state schema is the one `GET /v1/schema` serves.
+//! state schema is the one `GET /v1/schema` serves: the served scenario's
+//! ([`document_for`]; [`document`] is the block world's).
 
 use serde_json::{Value, json};
+use step_scenario::Scenario;
 
 fn error_response(description: &str) -> Value {
     json!({
@@ -23,7 +25,7 @@ fn json_ok(description: &str, schema: Value) -> Value {
 
 /// The state's JSON Schema with its `$defs` moved among the components (a `$ref` inside
 /// a component resolves against the whole document), and the component schemas.
-fn state_components() -> serde_json::Map<String, Value> {
+fn state_components(schema: Value) -> serde_json::Map<String, Value> {
     fn rewrite(v: &mut Value) {
         match v {
             Value::Object(m) => {
@@ -38,7 +40,7 @@ fn state_components() -> serde_json::Map<String, Value> {
             _ => {}
         }
     }
-    let mut state = step_world::schema::state_schema();
+    let mut state = schema;
     let mut out = serde_json::Map::new();
     if let Some(Value::Object(defs)) = state.as_object_mut().and_then(|o| o.remove("$defs")) {
         for (name, mut def) in defs {
@@ -51,8 +53,20 @@ fn state_components() -> serde_json::Map<String, Value> {
     out
 }
 
-/// The document.
+/// The document of the block world's service.
 pub fn document() -> Value {
+    document_for(&step_scenario::Blocks::without_tasks())
+}
+
+/// The document of a service of `scenario`: its state schema, its step texts.
+pub fn document_for<S: Scenario>(scenario: &S) -> Value {
+    let step_form = match scenario.idle_step() {
+        Some(idle) => format!(
+            "the steps so far, in the scenario's step texts (`{}`; see GET /v1/options)",
+            scenario.step_text(&idle)
+        ),
+        None => "the steps so far, in the scenario's step texts (see GET /v1/options)".to_string(),
+    };
     let errors = |codes: &[(&str, &str)]| -> Value {
         let mut m = serde_json::Map::new();
         for (code, what) in codes {
@@ -122,7 +136,7 @@ pub fn document() -> Value {
         "info": {
             "title": "STEP service",
             "version": env!("CARGO_PKG_VERSION"),
-            "description": "STEP (State-aware Task Estimation and Planning) for a robot cell: plan a hand-over from the steps so far and one workstation image. Run offline with `step serve --model sim --scenes DS`.",
+            "description": format!("STEP (State-aware Task Estimation and Planning) for a robot cell: plan a hand-over from the steps so far and one workstation image. Scenario `{}`. Run offline with `step serve --model sim --scenes DS`.", scenario.name()),
             "license": {"name": "MIT OR Apache-2.0", "identifier": "MIT OR Apache-2.0"}
         },
         "servers": [{"url": "http://127.0.0.1:8780"}],
@@ -195,6 +209,14 @@ pub fn document() -> Value {
                 "Error": {"type": "object", "properties": {"error": {"type": "object", "properties": {"status": {"type": "integer"}, "code": {"type": "string"}, "message": {"type": "string"}}, "required": ["status", "code", "message"]}}, "required": ["error"]},
                 "Task": {"type": "object", "properties": {"name": {"type": "string"}, "description": {"type": "string"}, "goal": {"$ref": "#/components/schemas/State"}}, "required": ["name", "description", "goal"]},
                 "Options": {"type": "object", "properties": {
+                    "scenario": {"type": "object", "description": "the served scenario", "properties": {
+                        "name": {"type": "string"},
+                        "renderer": {"type": "string"},
+                        "arms": {"type": "array", "items": {"type": "string"}},
+                        "objects": {"type": "array", "items": {"type": "string"}},
+                        "tasks": {"type": "array", "items": {"type": "string"}},
+                        "step_example": {"type": ["string", "null"]}
+                    }, "required": ["name", "renderer", "arms", "objects", "tasks", "step_example"]},
                     "methods": {"type": "array", "items": {"type": "string"}},
                     "models": {"type": "array", "items": {"type": "string"}},
                     "default_model": {"type": "string"},
@@ -206,13 +228,13 @@ pub fn document() -> Value {
                     "dataset": {"type": ["string", "null"]},
                     "sim_latency": {"type": ["number", "null"]},
                     "limits": {"type": "object"}
-                }, "required": ["methods", "models", "default_model", "schedules", "propagations", "state_texts", "state_estimations", "limits"]},
+                }, "required": ["scenario", "methods", "models", "default_model", "schedules", "propagations", "state_texts", "state_estimations", "limits"]},
                 "InstanceHandOver": {"type": "object", "properties": {"id": {"type": "string"}, "completion": {"type": "integer"}, "k": {"type": "integer"}, "n": {"type": "integer"}, "steps": {"type": "array", "items": {"type": "string"}}, "image_png_base64": {"type": "string", "contentEncoding": "base64"}}, "required": ["id", "completion", "k", "n", "steps", "image_png_base64"]},
                 "PlanRequest": {
                     "type": "object", "additionalProperties": false,
                     "description": "a hand-over: `steps` and `image_png_base64`, or a dataset `instance` (and `completion`); the method, the model and the options of `step plan`",
                     "properties": {
-                        "steps": {"description": "the steps so far, `Left: <action> | Right: <action>`", "oneOf": [{"type": "array", "items": {"type": "string"}}, {"type": "string", "description": "one step per line"}]},
+                        "steps": {"description": step_form, "oneOf": [{"type": "array", "items": {"type": "string"}}, {"type": "string", "description": "one step per line"}]},
                         "image_png_base64": {"type": "string", "contentEncoding": "base64", "description": "the workstation image (PNG)"},
                         "instance": {"type": "string"},
                         "completion": {"type": "integer", "minimum": 1, "maximum": 99, "default": 50},
@@ -235,7 +257,7 @@ pub fn document() -> Value {
                             "state": {"oneOf": [{"$ref": "#/components/schemas/State"}, {"type": "null"}]},
                             "steps": {"type": "array", "items": {"type": "string"}},
                             "states": {"type": "array", "items": {"$ref": "#/components/schemas/State"}},
-                            "params": {"type": "array", "items": {"type": ["object", "null"]}},
+                            "params": {"type": "array", "items": {"description": "the step's assistance parameters as the scenario writes them (the block world: an object per arm; a PDDL scenario: the ground action per arm), null when none", "type": ["object", "array", "null"]}},
                             "flags": {"type": "array", "items": {"type": "integer"}},
                             "d_t": {"type": "array", "items": {"type": "integer"}},
                             "rollouts": {"type": "array", "items": {"type": "object"}},
@@ -259,7 +281,7 @@ pub fn document() -> Value {
         .pointer_mut("/components/schemas")
         .and_then(Value::as_object_mut)
     {
-        schemas.extend(state_components());
+        schemas.extend(state_components(scenario.state_schema()));
     }
     doc
 }

@@ -14,17 +14,18 @@ use axum::response::{IntoResponse, Response};
 use base64::Engine as _;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
-use step_eval::plan::{PlanOptions, plan_json};
+use step_eval::plan::{PlanOptions, plan_json_in, state_view, trace_view};
 use step_llm::{ChatModel, LatencyModel, LatencyProfile, OpenAiClient, Recorder, Selection};
 use step_planner::{
-    HandOver, Method, PlanEvent, PlanEvents, PlanResult, Planner, PlannerError, Propagation,
-    SIM_LABEL, Schedule, SimModel, SimProfile, StateEstimation, StateText,
+    HandOver, HandOverOf, Method, PlanEvent, PlanEventOf, PlanEvents, PlanResultOf, Planner,
+    PlannerError, Propagation, SIM_LABEL, Schedule, SimModel, SimProfile, StateEstimation,
+    StateText,
 };
-use step_world::StepAction;
+use step_scenario::Scenario;
 use tokio::sync::{OwnedSemaphorePermit, mpsc};
 
-use crate::AppState;
 use crate::error::ApiError;
+use crate::{AppState, ServedScenario};
 
 /// The steps so far: a list of step texts, or one text with a step per line.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -76,10 +77,10 @@ pub(crate) struct PlanQuery {
 }
 
 /// A request checked and resolved: what to plan, with what.
-struct Job {
+struct Job<S: Scenario> {
     method: Method,
     model_name: String,
-    hand_over: HandOver,
+    hand_over: HandOverOf<S>,
     options: PlanOptions,
 }
 
@@ -135,7 +136,12 @@ pub(crate) fn option_error(e: step_eval::EvalError) -> ApiError {
     }
 }
 
-fn parse_steps(steps: &Steps, max: usize) -> Result<Vec<StepAction>, ApiError> {
+/// The steps, each read with the scenario's step texts.
+fn parse_steps<S: Scenario>(
+    scenario: &S,
+    steps: &Steps,
+    max: usize,
+) -> Result<Vec<S::Step>, ApiError> {
     let lines: Vec<&str> = match steps {
         Steps::List(v) => v.iter().map(String::as_str).collect(),
         Steps::Lines(s) => s.lines().filter(|l| !l.trim().is_empty()).collect(),
@@ -150,15 +156,16 @@ fn parse_steps(steps: &Steps, max: usize) -> Result<Vec<StepAction>, ApiError> {
         .iter()
         .enumerate()
         .map(|(i, l)| {
-            l.parse::<StepAction>()
+            scenario
+                .parse_step(l)
                 .map_err(|e| ApiError::bad_request(format!("steps[{i}]: {e}")))
         })
         .collect()
 }
 
-impl AppState {
+impl<S: ServedScenario> AppState<S> {
     /// Checks a request and resolves its hand-over, method, model and options.
-    fn job(&self, req: &PlanRequest) -> Result<Job, ApiError> {
+    fn job(&self, req: &PlanRequest) -> Result<Job<S>, ApiError> {
         let limits = &self.config.limits;
         let method = parse_text(req.method.as_deref(), Method::Step, "method")?;
         let defaults = PlanOptions::default();
@@ -217,7 +224,7 @@ impl AppState {
                         "model: the oracle plans from the ground truth of a dataset instance: give `instance`",
                     ));
                 }
-                let steps = parse_steps(steps, limits.max_steps)?;
+                let steps = parse_steps(self.config.scenario.as_ref(), steps, limits.max_steps)?;
                 let png = decode_image(image, limits.max_image_bytes)?;
                 HandOver::new(steps, png)
             }
@@ -241,7 +248,7 @@ impl AppState {
         id: &str,
         completion: u32,
         truth: bool,
-    ) -> Result<HandOver, ApiError> {
+    ) -> Result<HandOverOf<S>, ApiError> {
         let ds = self.config.dataset.as_ref().ok_or_else(|| {
             ApiError::bad_request(
                 "instance: this server serves no dataset (start it with --scenes DIR)",
@@ -294,37 +301,37 @@ impl AppState {
         Ok(model)
     }
 
-    fn planner(&self, job: &Job, recorder: &Recorder) -> Result<Planner, ApiError> {
+    fn planner(&self, job: &Job<S>, recorder: &Recorder) -> Result<Planner<S>, ApiError> {
         let c = &self.config;
         let config = job.options.pipeline_config();
         let planner = match job.model_name.as_str() {
-            "oracle" => Ok(Planner::oracle(c.tasks.clone())),
+            "oracle" => Ok(Planner::oracle_in(c.scenario.clone())),
             "sim" => match c.sim_latency {
-                None => Planner::sim(
+                None => Planner::sim_in(
                     job.options.seed,
                     SimProfile::default(),
                     c.scenes.clone(),
                     recorder.clone(),
-                    c.tasks.clone(),
+                    c.scenario.clone(),
                     c.pool.clone(),
                     config,
                 ),
                 Some(scale) => {
-                    let sim: Arc<dyn ChatModel> = Arc::new(SimModel::new(
+                    let sim: Arc<dyn ChatModel> = Arc::new(SimModel::in_scenario(
                         job.options.seed,
                         SimProfile::default(),
-                        c.tasks.clone(),
+                        c.scenario.clone(),
                         c.scenes.clone(),
                     ));
                     let model = Arc::new(LatencyModel::new(
                         sim,
                         LatencyProfile::default().with_scale(scale),
                     ));
-                    Planner::llm(
+                    Planner::llm_in(
                         model,
                         recorder.clone(),
                         Selection::MaxLogprob,
-                        c.tasks.clone(),
+                        c.scenario.clone(),
                         c.pool.clone(),
                         config,
                     )
@@ -339,11 +346,11 @@ impl AppState {
                     .resolve(Some(profile), &*c.env)
                     .map(|r| r.simulated)
                     .unwrap_or(false);
-                Planner::llm(
+                Planner::llm_in(
                     model,
                     recorder.clone(),
                     Selection::MaxLogprob,
-                    c.tasks.clone(),
+                    c.scenario.clone(),
                     c.pool.clone(),
                     config,
                 )
@@ -361,8 +368,8 @@ impl AppState {
 
     fn finish(
         &self,
-        job: &Job,
-        outcome: Result<&PlanResult, &'static str>,
+        job: &Job<S>,
+        outcome: Result<&PlanResultOf<S>, &'static str>,
         recorder: &Recorder,
         took: Duration,
     ) -> step_llm::CallSummary {
@@ -435,8 +442,8 @@ fn timeout_error(t: Duration) -> ApiError {
 }
 
 /// The handler.
-pub(crate) async fn plan(
-    State(state): State<Arc<AppState>>,
+pub(crate) async fn plan<S: ServedScenario>(
+    State(state): State<Arc<AppState<S>>>,
     Query(query): Query<PlanQuery>,
     headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
@@ -447,8 +454,8 @@ pub(crate) async fn plan(
     }
 }
 
-async fn plan_inner(
-    state: Arc<AppState>,
+async fn plan_inner<S: ServedScenario>(
+    state: Arc<AppState<S>>,
     stream: bool,
     headers: &HeaderMap,
     body: Result<Bytes, BytesRejection>,
@@ -518,15 +525,17 @@ async fn plan_inner(
             }
             Ok(Ok(result)) => {
                 let summary = state.finish(&job, Ok(&result), &recorder, took);
-                Ok(axum::Json(plan_json(&result, &summary, took)).into_response())
+                let v = plan_json_in(state.config.scenario.as_ref(), &result, &summary, took);
+                Ok(axum::Json(v).into_response())
             }
         };
     }
     let (tx, rx) = mpsc::unbounded_channel::<String>();
     let events = {
         let tx = tx.clone();
-        PlanEvents::new(move |e: PlanEvent| {
-            let _ = tx.send(sse(e.name(), &e));
+        let scenario = state.config.scenario.clone();
+        PlanEvents::new(move |e: PlanEventOf<S>| {
+            let _ = tx.send(sse(e.name(), &event_view(scenario.as_ref(), e)));
         })
     };
     let worker = state.clone();
@@ -547,7 +556,8 @@ async fn plan_inner(
             }
             Ok(Ok(result)) => {
                 let summary = worker.finish(&job, Ok(&result), &recorder, took);
-                sse("done", &plan_json(&result, &summary, took))
+                let scenario = worker.config.scenario.as_ref();
+                sse("done", &plan_json_in(scenario, &result, &summary, took))
             }
         };
         let _ = tx.send(last);
@@ -565,6 +575,40 @@ async fn plan_inner(
         Body::from_stream(body),
     )
         .into_response())
+}
+
+/// An event in the scenario's own words, as the result is written
+/// ([`step_eval::plan::result_view`]): steps as texts, states as JSON views.
+fn event_view<S: Scenario>(
+    scenario: &S,
+    e: PlanEventOf<S>,
+) -> PlanEvent<serde_json::Value, String, S::Params> {
+    match e {
+        PlanEvent::TaskEstimated { task, failures } => PlanEvent::TaskEstimated { task, failures },
+        PlanEvent::StateEstimated { state, failures } => PlanEvent::StateEstimated {
+            state: state.map(|s| state_view(scenario, &s)),
+            failures,
+        },
+        PlanEvent::Rollout { index, trace } => PlanEvent::Rollout {
+            index,
+            trace: trace_view(scenario, &trace),
+        },
+        PlanEvent::Step {
+            index,
+            step,
+            params,
+            flagged,
+            state,
+            d_t,
+        } => PlanEvent::Step {
+            index,
+            step: scenario.step_text(&step),
+            params,
+            flagged,
+            state: state.map(|s| state_view(scenario, &s)),
+            d_t,
+        },
+    }
 }
 
 /// One server-sent event.
