@@ -1,7 +1,9 @@
 // Drives the operator page of `step serve` in headless Chromium over the DevTools
 // protocol (no npm package: the browser's debugging pipe), as a person would: pick a
 // dataset instance, Run, watch the stages stream in; then choose a PNG file, edit the
-// steps, switch to the baseline, Run again. Checks what is on the screen.
+// steps, switch to the baseline, Run again. Checks what is on the screen, in whatever
+// scenario the server serves (its arms, objects and step texts, from /v1/options); with
+// $EXPECT_SCENARIO set, the page must name that scenario.
 // Usage: node check-serve-ui.mjs SERVER_URL IMAGE_PNG [SCREENSHOT_PNG]
 // (the browser is $CHROMIUM with a fresh profile in $PROFILE_DIR; see check-serve-ui.sh)
 import { writeFileSync } from "node:fs";
@@ -96,6 +98,15 @@ await send("Emulation.setDeviceMetricsOverride", { width: 1280, height: 1400, de
 await send("Page.navigate", { url: serverUrl });
 await waitFor(`document.readyState === "complete" && document.getElementById("instance").options.length > 1 && document.getElementById("method").options.length > 0`, "the page to load its options and instances");
 
+const scenario = await evaluate(`fetch("/v1/options").then((r) => r.json()).then((o) => o.scenario)`);
+const named = await evaluate(`document.body.dataset.scenario`);
+if (named !== scenario.name) fail("the page names scenario " + named + ", the server serves " + scenario.name);
+if (process.env.EXPECT_SCENARIO && named !== process.env.EXPECT_SCENARIO) fail("the page names scenario " + named + ", expected " + process.env.EXPECT_SCENARIO);
+if (!(await evaluate(`document.getElementById("server").textContent`)).includes("scenario " + scenario.name)) fail("the header does not name the scenario");
+const heads = await evaluate(`[...document.querySelectorAll("#plan-head th")].map((t) => t.textContent)`);
+const armHeads = heads.slice(2, -1);
+if (armHeads.length !== scenario.arms.length || !scenario.arms.every((a, i) => armHeads[i].startsWith(a))) fail("plan columns " + heads + " for the arms " + scenario.arms);
+const armCols = scenario.arms.length;
 const methods = await evaluate(`[...document.getElementById("method").options].map((o) => o.value)`);
 const models = await evaluate(`[...document.getElementById("model").options].map((o) => o.value)`);
 if (!methods.includes("step") || !methods.includes("baseline")) fail("methods offered: " + methods);
@@ -135,11 +146,14 @@ async function runInstance(option) {
       firstStepAt: at("step"), doneAt: at("done"),
       estimated: $("estimated").dataset.rendered,
       estimatedCaption: $("estimated-caption").textContent,
+      stateText: $("state-text").textContent,
       timings: $("timings").textContent,
     };
   })()`);
   if (r1.state !== "done") fail("run 1 ended with: " + r1.status);
-  if (!r1.rows.length) fail("run 1: no steps on screen");
+  // The simulated model errs as a model does: a plan may keep no step; the next
+  // instance is tried then.
+  if (!r1.rows.length) return { instance, empty: "its plan kept no step" };
   if (!r1.stages.some((s) => s.includes("task estimated")) || !r1.stages.some((s) => s.includes("state estimated"))) fail("run 1: stages " + r1.stages);
   if (!r1.stages.some((s) => s.includes("rollout 1"))) fail("run 1: no rollout stage: " + r1.stages);
   if (!(r1.firstStepAt < r1.doneAt)) fail(`run 1: the first step (${r1.firstStepAt} ms) did not arrive before done (${r1.doneAt} ms)`);
@@ -147,15 +161,18 @@ async function runInstance(option) {
   // enough to break a rule cannot be drawn, and the page says which rule instead.
   await waitFor(`(() => { const i = document.getElementById("estimated"); return (i.dataset.rendered === "1" && i.complete && i.naturalWidth > 0) || i.dataset.rendered === "error"; })()`, "the estimated state beside the camera image");
   const estimated = await evaluate(`document.getElementById("estimated").dataset.rendered === "1" ? "rendered" : document.getElementById("estimated-caption").textContent`);
-  if (estimated !== "rendered" && !/cannot render: .*illegal state/.test(estimated)) fail("run 1: estimated state: " + estimated);
+  if (estimated !== "rendered" && !/cannot render: state: .*cannot be drawn/.test(estimated)) fail("run 1: estimated state: " + estimated);
   // The storyboard: one figure per step with a predicted state, each drawn or saying why not.
   await waitFor(`[...document.querySelectorAll("#storyboard img")].every((i) => (i.dataset.rendered === "1" && i.complete && i.naturalWidth > 0) || i.dataset.rendered === "error")`, "the storyboard images");
   const board = await evaluate(`[...document.querySelectorAll("#storyboard img")].map((i) => i.dataset.rendered)`);
   if (board.length !== r1.rows.length) fail(`run 1: ${board.length} storyboard figures for ${r1.rows.length} steps`);
   if (!/cost/.test(r1.timings) || !/calls/.test(r1.timings)) fail("run 1: timings and cost missing: " + r1.timings);
   if (!/simulated model/.test(r1.label)) fail("run 1: label " + r1.label);
-  const withParams = r1.rows.filter((r) => r[2] !== "–" || r[3] !== "–").length;
-  if (!withParams) fail("run 1: no step shows assistance parameters: " + JSON.stringify(r1.rows));
+  // The estimated state as text, one line per object of the scenario's JSON.
+  const lines = r1.stateText.split("\n");
+  if (lines.length !== scenario.objects.length || !scenario.objects.every((o, i) => lines[i].startsWith(o + ": "))) fail("run 1: the state as text is not the scenario's objects: " + r1.stateText);
+  const withParams = r1.rows.filter((r) => r.slice(2, 2 + armCols).some((c) => c !== "–")).length;
+  if (!withParams) return { instance, empty: "no step of its plan has assistance parameters (every predicted state flagged)" };
   return { instance, r1, estimated, board, withParams, stagesWhileRunning, stepWhileRunning };
 }
 // A step is streamed once it is final (before the first minimum of d_T so far); a plan
@@ -165,12 +182,18 @@ let run1 = null;
 let streamed = null;
 const options = await evaluate(`document.getElementById("instance").options.length`);
 for (let option = 1; option < Math.min(options, 6); option++) {
-  run1 = await runInstance(option);
+  const r = await runInstance(option);
+  if (r.empty) {
+    console.error(`check-serve-ui: instance ${r.instance}: ${r.empty}; trying the next`);
+    continue;
+  }
+  run1 = r;
   if (run1.stepWhileRunning && !streamed) streamed = run1.instance;
   if (run1.board.includes("1") && run1.estimated === "rendered" && streamed) break;
   if (!run1.stepWhileRunning) console.error(`check-serve-ui: instance ${run1.instance}: its steps became final only as the plan ended; trying the next`);
   else console.error(`check-serve-ui: instance ${run1.instance}: the estimated state breaks a rule (${run1.estimated}); trying the next`);
 }
+if (!run1) fail("run 1: in five instances, no plan kept a step with assistance parameters");
 if (!run1.board.includes("1")) fail("run 1: no predicted state was drawn in five instances");
 if (!streamed) fail("run 1: in five instances, no step was on screen while its plan was still running (no streamed update seen)");
 console.error(`check-serve-ui: streamed steps seen on screen while running (instance ${streamed})`);
@@ -198,7 +221,7 @@ if (r2.state !== "done") fail("run 2 ended with: " + r2.status);
 if (!r2.rows) fail("run 2: the baseline put no steps on screen");
 if (r2.stages.some((s) => s.includes("state estimated"))) fail("run 2: the baseline estimated a state: " + r2.stages);
 if (consoleErrors.length) fail("script errors on the page: " + consoleErrors.join("; "));
-console.log(`operator page works: run 1 (${instance}, step): ${r1.rows.length} steps, ${withParams} with assistance parameters, estimated state ${estimated === "rendered" ? "rendered" : "not drawable (named)"}, ${board.filter((b) => b === "1").length}/${board.length} storyboard states drawn, first step at ${r1.firstStepAt.toFixed(0)} ms before done at ${r1.doneAt.toFixed(0)} ms, ${stagesWhileRunning} stages on screen while running; run 2 (chosen image, edited steps, baseline): ${r2.rows} steps`);
+console.log(`operator page works (scenario ${scenario.name}): run 1 (${instance}, step): ${r1.rows.length} steps, ${withParams} with assistance parameters, estimated state ${estimated === "rendered" ? "rendered" : "not drawable (named)"}, ${board.filter((b) => b === "1").length}/${board.length} storyboard states drawn, first step at ${r1.firstStepAt.toFixed(0)} ms before done at ${r1.doneAt.toFixed(0)} ms, ${stagesWhileRunning} stages on screen while running; run 2 (chosen image, edited steps, baseline): ${r2.rows} steps`);
 finished = true;
 browser.kill();
 process.exit(0);

@@ -4,8 +4,9 @@
 # watched), and scripts/check-serve-ui.mjs starts headless Chromium with a fresh profile
 # and drives the page over the DevTools protocol on the browser's debugging pipe (plain
 # Node, no npm package): a hand-over through the UI, its streamed updates and the result
-# on screen.
-# Usage: scripts/check-serve-ui.sh STEP_BINARY DATASET_DIR [SCREENSHOT.png]
+# on screen. The scenario served is the one the dataset's dataset.json names (the block
+# world, Blocksworld, ...); with EXPECT_SCENARIO=NAME the page must name that one.
+# Usage: [EXPECT_SCENARIO=NAME] scripts/check-serve-ui.sh STEP_BINARY DATASET_DIR [SCREENSHOT.png]
 set -euo pipefail
 step=${1:?usage: $0 STEP_BINARY DATASET_DIR [SCREENSHOT.png]}
 ds=$(cd "${2:?usage: $0 STEP_BINARY DATASET_DIR [SCREENSHOT.png]}" && pwd)

@@ -111,9 +111,11 @@ impl ServedScenario for PddlWorld {
         let scn = self.scenario();
         // Read through the view: legal, canonical, hidden slots from the default start
         // unless all are given (as `step render --scenario` reads a state file).
-        let (_, shown) = scn
-            .state_from_json(state)
-            .map_err(|e| RenderRefusal::State(format!("{e}: it cannot be drawn")))?;
+        let (_, shown) = scn.state_from_json(state).map_err(|e| {
+            let e = e.to_string();
+            let e = e.strip_prefix("state: ").unwrap_or(&e);
+            RenderRefusal::State(format!("{e}: it cannot be drawn"))
+        })?;
         let bad_manifest = |e: StacksError| RenderRefusal::State(e.to_string());
         let renderer = step_sim::dataset::pddl::renderer(scn).map_err(bad_manifest)?;
         let boxes = step_sim::dataset::pddl::boxes(scn, &renderer).map_err(bad_manifest)?;
