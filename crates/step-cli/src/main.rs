@@ -86,7 +86,7 @@ enum SimCmd {
 #[derive(Subcommand)]
 enum BenchCmd {
     /// Time per hand-over of the baseline and STEP in each schedule, under a latency model.
-    Latency(bench_cmd::BenchLatencyArgs),
+    Latency(Box<bench_cmd::BenchLatencyArgs>),
     /// A bounded load test of `step serve` on 127.0.0.1: N clients × M hand-overs.
     Serve(Box<serve_cmd::BenchServeArgs>),
 }
