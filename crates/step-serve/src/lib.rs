@@ -14,11 +14,23 @@
 //! | --- | --- |
 //! | `POST /v1/plan` | one hand-over → exactly the JSON of `step plan --json` ([`step_eval::plan`]) |
 //! | `POST /v1/plan?stream=true` | the same as server-sent events while the plan forms: `task_estimated`, `state_estimated`, `rollout`, `step` (each as soon as it is final), then `done` with the JSON above, or `error` |
-//! | `POST /v1/render` | a state → the camera's view of it (PNG) |
+//! | `POST /v1/render` | a state → the camera's view of it (PNG), by the scenario's renderer |
 //! | `GET /v1/tasks`, `/v1/schema` | the tasks (as `step domain tasks --json`), the state's JSON Schema |
-//! | `GET /v1/options` | the methods (from [`step_planner::Method`]), the models (`sim`, `oracle`, the config's profiles), the schedules and modes, the limits |
+//! | `GET /v1/options` | the scenario served, the methods (from [`step_planner::Method`]), the models (`sim`, `oracle`, the config's profiles), the schedules and modes, the limits |
 //! | `GET /v1/instances`, `/v1/instances/{id}` | the served dataset's instances and a hand-over cut from one (the page's "pick an instance") |
 //! | `GET /healthz`, `/metrics`, `/openapi.json`, `/` | liveness, Prometheus text, OpenAPI 3.1, the operator page |
+//!
+//! # Any scenario
+//!
+//! [`ServeConfig`], [`AppState`] and every handler are generic over the scenario (the
+//! block world by default): the planner plans in it, step lists are read with its step
+//! texts, results and events are written in its words
+//! ([`step_eval::plan::result_view`]), and tasks, schema, render and the OpenAPI
+//! document are its own. [`ServedScenario`] is what the service needs beyond
+//! [`step_scenario::Scenario`] (the tasks' goals, the arms, drawing), one impl per
+//! engine. [`AnyServeConfig::open`] picks the scenario as `step serve` does: the one a
+//! dataset's `dataset.json` names, or `--scenario`; [`with_serve_config!`] runs generic
+//! code on it.
 //!
 //! # Safe by default
 //!
