@@ -500,3 +500,56 @@ async fn the_load_test_plans_blocksworld_hand_overs_over_real_http() {
     assert_eq!((r.ok, r.errors), (6, 0), "{:?}", r.first_error);
     assert_eq!(r.model, "sim");
 }
+
+#[tokio::test]
+async fn a_model_profile_is_asked_with_blocksworlds_prompts_and_answers_its_steps() {
+    use step_llm::fake_server::{FakeReply, FakeServer};
+    let server = FakeServer::start().await.unwrap();
+    // The task question is answered with a Blocksworld task; every other question with
+    // a one-step plan in Blocksworld's step texts.
+    server.set_default(FakeReply::text("Pick up block a"));
+    server.reply_when_contains("estimate which structure", FakeReply::text("Tower"));
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = config(dir.path());
+    c.step_config = step_llm::StepConfig::parse(
+        &format!(
+            "[profiles.fake]\nmodel = \"fake-model\"\nbase_url = \"{}\"\napi_key_env = \"CELL_KEY\"\n\n\
+             [profiles.fake.client]\ntimeout_ms = 5000\nmax_attempts = 1\nmax_total_ms = 10000\n\
+             initial_backoff_ms = 1\nmax_backoff_ms = 5\nmax_concurrency = 8\n",
+            server.base_url()
+        ),
+        "test.toml",
+    )
+    .unwrap();
+    c.env = Arc::new(|k| (k == "CELL_KEY").then(|| "sk-test".to_string()));
+    let (app, _) = app_of(c);
+    let id = first_instance(&app).await;
+    let mut body = hand_over_body(&app, &id).await;
+    body["model"] = json!("fake");
+    body["method"] = json!("baseline");
+    let a = post_json(&app, "/v1/plan", &body).await;
+    assert_eq!(a.status, StatusCode::OK, "{}", a.text());
+    let r = a.json()["result"].clone();
+    assert!(
+        r["label"].as_str().unwrap().starts_with("fake-model@"),
+        "{}",
+        r["label"]
+    );
+    assert_eq!(r["method"], "baseline");
+    // The prompts the endpoint was sent are Blocksworld's: its tasks and its step texts,
+    // none of the block world's.
+    let sent: String = server
+        .requests()
+        .iter()
+        .map(|q| step_llm::fake_server::last_user_text(&q.body))
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert!(!sent.is_empty());
+    assert!(sent.contains("Tower") && sent.contains("block a"), "{sent}");
+    assert!(
+        !sent.contains("Tuning fork") && !sent.contains("Lie-on-block"),
+        "{sent}"
+    );
+    assert_eq!(r["task"], "Tower", "{r}");
+    assert_eq!(r["steps"], json!(["Pick up block a"]), "{r}");
+}
