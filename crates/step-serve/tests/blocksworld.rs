@@ -357,6 +357,26 @@ async fn every_method_plans_with_sim_and_the_oracle_reaches_the_goal_of_an_insta
     }
     assert_eq!(w.goal_distance(task, &s), 0);
     assert_eq!(r["d_t"].as_array().unwrap().last(), Some(&json!(0)));
+    // Streamed: its whole plan step by step, then the same result.
+    let s = post_json(
+        &app,
+        "/v1/plan?stream=true",
+        &json!({"instance": id, "model": "oracle", "completion": 50}),
+    )
+    .await;
+    let ev = events(&s.text());
+    let (name, done) = ev.last().unwrap();
+    assert_eq!(name, "done");
+    assert_eq!(done["result"], r);
+    let streamed: Vec<&Value> = ev
+        .iter()
+        .filter(|(n, _)| n == "step")
+        .map(|(_, d)| &d["step"])
+        .collect();
+    assert_eq!(
+        streamed,
+        r["steps"].as_array().unwrap().iter().collect::<Vec<_>>()
+    );
     // The oracle plans a named instance only.
     body["method"] = json!("step");
     body["model"] = json!("oracle");
