@@ -97,8 +97,9 @@ fn seconds(flag: &str, s: f64) -> Result<Duration> {
     Ok(Duration::from_secs_f64(s))
 }
 
-/// The served scenario (the dataset's, with `--scenes`) and what is served, checked.
-fn config(a: &ServeArgs) -> Result<AnyServeConfig> {
+/// The served scenario (the dataset's, with `--scenes`) and what is served, checked;
+/// with the plan timeout (the flags go onto the scenario's configuration by [`settle`]).
+fn config(a: &ServeArgs) -> Result<(AnyServeConfig, Duration)> {
     let step_config = StepConfig::discover(a.config.as_deref())?;
     let known =
         a.model == "sim" || a.model == "oracle" || step_config.profiles.contains_key(&a.model);
@@ -136,10 +137,7 @@ fn config(a: &ServeArgs) -> Result<AnyServeConfig> {
             "note: no --scenes: the simulated model sees no image and the page offers no instances"
         );
     }
-    Ok(match any {
-        AnyServeConfig::Blocks(c) => AnyServeConfig::Blocks(settle(c, a, plan_timeout)),
-        AnyServeConfig::Pddl(c) => AnyServeConfig::Pddl(settle(c, a, plan_timeout)),
-    })
+    Ok((any, plan_timeout))
 }
 
 /// The flags' model, latency and limits on a scenario's configuration.
@@ -179,9 +177,11 @@ pub fn run_serve(a: &ServeCmdArgs) -> Result<i32> {
             "--addr {addr} is reachable from other machines: give --token (or STEP_SERVE_TOKEN) so every request must carry it"
         );
     }
-    let any = config(&a.serve)?;
+    let (any, plan_timeout) = config(&a.serve)?;
     let grace = seconds("--grace", a.grace)?;
-    step_serve::with_serve_config!(any, c => serve(c, addr, a, token, grace))
+    step_serve::with_serve_config!(any, c => {
+        serve(settle(c, &a.serve, plan_timeout), addr, a, token, grace)
+    })
 }
 
 /// `step serve` in one scenario.
@@ -246,7 +246,7 @@ fn serve<S: ServedScenario>(
 
 /// `step bench serve`: the load test; prints its report.
 pub fn run_bench(a: &BenchServeArgs) -> Result<i32> {
-    let any = config(&a.serve)?;
+    let (any, plan_timeout) = config(&a.serve)?;
     let method: step_planner::Method = a.method.parse().map_err(anyhow::Error::msg)?;
     if a.clients == 0 || a.requests == 0 {
         bail!("--clients and --requests: at least 1 each");
@@ -256,7 +256,7 @@ pub fn run_bench(a: &BenchServeArgs) -> Result<i32> {
         .build()
         .context("cannot start the async runtime")?;
     let r = step_serve::with_serve_config!(any, c => runtime.block_on(step_serve::bench::load(
-        c,
+        settle(c, &a.serve, plan_timeout),
         a.clients,
         a.requests,
         method.as_str(),
