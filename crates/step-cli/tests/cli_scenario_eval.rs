@@ -89,11 +89,12 @@ fn demo_of_blocksworld_runs_offline_and_the_report_names_it() {
             assert_eq!(r["metrics"]["executability"], 100.0, "{r}");
             assert_eq!(r["metrics"]["final_error"], 0.0, "{r}");
         } else {
-            // Each step is kept in Blocksworld's words beside its indices.
-            let steps = r["plan"]["steps"].as_array().unwrap();
-            let texts = r["plan"]["step_texts"].as_array().unwrap();
-            assert_eq!(steps.len(), texts.len(), "{r}");
+            // The plan in Blocksworld's words: its step texts and its view's JSON.
+            let texts = r["plan"]["steps"].as_array().unwrap();
             sim_steps += texts.len();
+            for s in r["plan"]["states"].as_array().unwrap() {
+                assert!(s["block e"]["location"].is_string(), "{s}");
+            }
             for t in texts {
                 assert!(t.as_str().unwrap().contains("block "), "{t}");
             }
@@ -137,7 +138,7 @@ fn eval_takes_the_scenario_from_the_dataset_and_refuses_another() {
     // The plans are Blocksworld's: their steps are its step texts.
     let plan_text = results
         .iter()
-        .map(|r| r["plan"]["step_texts"].to_string())
+        .map(|r| r["plan"]["steps"].to_string())
         .collect::<String>();
     assert!(
         [
@@ -232,10 +233,14 @@ fn plan_takes_a_blocksworld_hand_over_from_a_dataset_or_an_actions_file() {
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["result"]["task"], inst["task"]);
     assert_eq!(v["result"]["d_t"].as_array().unwrap().last().unwrap(), 0);
-    let texts = v["result"]["step_texts"].as_array().unwrap();
-    assert_eq!(texts.len(), v["result"]["steps"].as_array().unwrap().len());
+    // In Blocksworld's words: steps as its step texts, states as its view's JSON.
+    let texts = v["result"]["steps"].as_array().unwrap();
     assert!(
         texts.iter().all(|t| t.as_str().unwrap().contains("block ")),
+        "{v}"
+    );
+    assert!(
+        v["result"]["state"]["block a"]["location"].is_string(),
         "{v}"
     );
     // In words, with the parameters named by arm and ground action.

@@ -884,11 +884,12 @@ fn store<S: Scenario>(
 /// abandoned in flight): not scored, retried by the next run.
 pub const PENDING: &str = "pending";
 
-/// A plan as the database keeps it: its JSON, with its steps also in the scenario's
-/// step texts (`step_texts`), so `results.jsonl` reads the same in every scenario (a
-/// PDDL scenario's steps serialize as action and object indices).
+/// A plan as the database keeps it: in the scenario's own words
+/// ([`crate::plan::result_view`]: steps as step texts, states as the view's JSON), so
+/// `results.jsonl` reads the same in every scenario (a PDDL scenario's types serialize
+/// as indices); the block world's is its plain serialization.
 fn stored_plan<S: Scenario>(scn: &S, p: &PlanResultOf<S>) -> serde_json::Result<String> {
-    serde_json::to_string(&crate::plan::plan_value(scn, p)?)
+    serde_json::to_string(&crate::plan::result_view(scn, p))
 }
 
 /// The recorded spend of a run's database in USD: every call record (all attempts of

@@ -97,7 +97,7 @@ async fn a_profile_evaluates_blocksworld_with_its_own_prompts() {
         assert_eq!(v["status"], "ok", "{v}");
         assert_eq!(v["plan"]["task"], "Two towers", "{v}");
         assert_eq!(
-            v["plan"]["step_texts"],
+            v["plan"]["steps"],
             serde_json::json!(["Pick up block a", "Stack block a on block b"]),
             "{v}"
         );
