@@ -15,7 +15,7 @@ use step_planner::{
     ExamplePool, ExamplePoolOf, HandOver, HandOverOf, Method, PlanResultOf, Planner, Propagation,
     SceneIndex, Schedule, SimProfile, StateEstimation, StateText,
 };
-use step_scenario::{Blocks, PddlWorld, Scenario};
+use step_scenario::Scenario;
 
 use crate::scenario_arg::ScenarioArg;
 
@@ -94,8 +94,8 @@ pub struct PlanArgs {
     /// Ask again and overwrite cached answers.
     #[arg(long)]
     refresh: bool,
-    /// Render the current and every predicted state side by side to this PNG (the block
-    /// world only).
+    /// Render the current and every predicted state side by side to this PNG (with the
+    /// scenario's renderer).
     #[arg(long)]
     storyboard: Option<PathBuf>,
     /// Print the result as JSON.
@@ -146,43 +146,8 @@ pub fn run(args: &PlanArgs) -> Result<i32> {
     }
 }
 
-/// What `step plan` needs of a scenario beyond planning: its datasets, and whether it
-/// can draw a storyboard.
-trait PlanScenario: RecordedScenario {
-    /// The storyboard PNG of `r` beside the true state, and the panels left out.
-    fn storyboard(
-        &self,
-        truth: Option<&Self::State>,
-        r: &PlanResultOf<Self>,
-    ) -> Result<(Vec<u8>, Vec<String>)>;
-}
-
-impl PlanScenario for Blocks {
-    fn storyboard(
-        &self,
-        truth: Option<&Self::State>,
-        r: &PlanResultOf<Self>,
-    ) -> Result<(Vec<u8>, Vec<String>)> {
-        let opts = step_sim::render::RenderOptions::default();
-        Ok(step_eval::storyboard::storyboard(truth, r, &opts)?)
-    }
-}
-
-impl PlanScenario for PddlWorld {
-    fn storyboard(
-        &self,
-        _: Option<&Self::State>,
-        _: &PlanResultOf<Self>,
-    ) -> Result<(Vec<u8>, Vec<String>)> {
-        bail!(
-            "--storyboard: storyboards are drawn for the block world only; scenario `{}` has none yet",
-            self.name()
-        )
-    }
-}
-
 /// `step plan` in scenario `S`.
-fn run_in<S: PlanScenario>(args: &PlanArgs, method: Method, scn: &Arc<S>) -> Result<i32> {
+fn run_in<S: RecordedScenario>(args: &PlanArgs, method: Method, scn: &Arc<S>) -> Result<i32> {
     let (mut hand_over, truth, pool) = load_hand_over(args, scn)?;
     let recorder = Recorder::new();
     let config = step_eval::plan::PlanOptions {
@@ -257,7 +222,15 @@ fn run_in<S: PlanScenario>(args: &PlanArgs, method: Method, scn: &Arc<S>) -> Res
     let wall = started.elapsed();
     let summary = recorder.summary(&step_config.prices);
     if let Some(path) = &args.storyboard {
-        let (png, skipped) = scn.storyboard(truth.as_ref().map(|t| &t.state), &result)?;
+        let truth = truth
+            .as_ref()
+            .map(|t| step_eval::plan::state_view(scn.as_ref(), &t.state));
+        let (png, skipped) = step_eval::storyboard::storyboard(
+            &scn.drawing()?,
+            truth.as_ref(),
+            &step_eval::storyboard::plan_view(scn.as_ref(), &result)?,
+            &step_sim::render::RenderOptions::default(),
+        )?;
         for note in skipped {
             eprintln!("storyboard: {note}");
         }

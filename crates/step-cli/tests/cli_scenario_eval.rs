@@ -70,11 +70,21 @@ fn demo_of_blocksworld_runs_offline_and_the_report_names_it() {
     assert_eq!(report["scenario"], "blocksworld");
     let html = std::fs::read_to_string(run.join("report.html")).unwrap();
     assert!(html.contains("on scenario <code>blocksworld</code>"));
-    // The storyboards are the block world's: the report says why there are none.
+    // Storyboards drawn by Blocksworld's renderer: real PNGs, one panel per state.
     assert!(
-        text(&out.stderr).contains("no storyboards") && text(&out.stderr).contains("blocksworld"),
+        !text(&out.stderr).contains("no storyboards"),
         "{}",
         text(&out.stderr)
+    );
+    assert!(
+        html.contains("class=\"storyboard\""),
+        "no storyboard in report.html"
+    );
+    let board = std::fs::read(run.join("storyboards/0.png")).unwrap();
+    let img = image_size(&board);
+    assert!(
+        img.0 > 2 * img.1,
+        "a storyboard is panels side by side: {img:?}"
     );
     // Every unit ran and was scored; the oracle, planning from the true state with the
     // generic search, executes every plan and reaches the goal.
@@ -299,7 +309,8 @@ fn plan_takes_a_blocksworld_hand_over_from_a_dataset_or_an_actions_file() {
         err.contains("actions.txt") && err.contains("line 2"),
         "{err}"
     );
-    // Storyboards are the block world's only: said, not drawn wrong.
+    // The storyboard: the true state and the plan's, drawn by Blocksworld's renderer.
+    let sb = tmp.path().join("sb.png");
     let out = step(&[
         "plan",
         "--dataset",
@@ -309,14 +320,18 @@ fn plan_takes_a_blocksworld_hand_over_from_a_dataset_or_an_actions_file() {
         "--model",
         "oracle",
         "--storyboard",
-        tmp.path().join("sb.png").to_str().unwrap(),
+        sb.to_str().unwrap(),
     ]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(
-        text(&out.stderr).contains("block world only"),
-        "{}",
-        text(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let (w, h) = image_size(&std::fs::read(&sb).unwrap());
+    assert!(w > 2 * h, "{w}×{h}");
+}
+
+/// Width and height of a PNG, from its header.
+fn image_size(png: &[u8]) -> (u32, u32) {
+    assert_eq!(&png[1..4], b"PNG");
+    let be = |i: usize| u32::from_be_bytes(png[i..i + 4].try_into().unwrap());
+    (be(16), be(20))
 }
 
 #[test]

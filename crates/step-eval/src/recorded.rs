@@ -349,6 +349,9 @@ pub fn generate(
 pub trait RecordedScenario: Scenario + Sized {
     /// Read the dataset in `dir` as one of `scn` (its `dataset.json` must name `scn`).
     fn read_dataset(scn: &Arc<Self>, dir: &Path) -> Result<Recordings<Self>, EvalError>;
+
+    /// How its states are drawn (the storyboards'): the renderer it selects.
+    fn drawing(&self) -> Result<crate::storyboard::Drawing, EvalError>;
 }
 
 /// `dir`'s `dataset.json` names `scn` (a file that cannot be read names none: the
@@ -373,6 +376,10 @@ impl RecordedScenario for Blocks {
             ..Recordings::from_blocks(ds)
         })
     }
+
+    fn drawing(&self) -> Result<crate::storyboard::Drawing, EvalError> {
+        Ok(crate::storyboard::Drawing::blocks())
+    }
 }
 
 impl RecordedScenario for PddlWorld {
@@ -380,5 +387,16 @@ impl RecordedScenario for PddlWorld {
         check_named(scn.as_ref(), dir)?;
         let ds = PddlDataset::load(dir, scn.scenario())?;
         Ok(Recordings::from_pddl(ds, Arc::clone(scn)))
+    }
+
+    fn drawing(&self) -> Result<crate::storyboard::Drawing, EvalError> {
+        let scn = self.scenario();
+        let bad = |e: step_sim::stacks::StacksError| EvalError::Scenario {
+            scenario: scn.manifest().name.clone(),
+            message: e.to_string(),
+        };
+        let renderer = step_sim::dataset::pddl::renderer(scn).map_err(bad)?;
+        let boxes = step_sim::dataset::pddl::boxes(scn, &renderer).map_err(bad)?;
+        Ok(crate::storyboard::Drawing { renderer, boxes })
     }
 }

@@ -1,18 +1,58 @@
 //! Storyboards: the ground-truth hand-over state beside the states a method predicted,
-//! as one PNG, for `step plan --storyboard` and the HTML report.
+//! as one PNG, for `step plan --storyboard` and the HTML report, in any scenario.
+//!
+//! A storyboard reads a plan in its scenario's own words ([`PlanView`]: states in the
+//! view's JSON, steps as texts, as `results.jsonl` stores it) and draws each state with
+//! the scenario's renderer ([`Drawing`]: the block world's camera, or the manifest's,
+//! `stacks` for Blocksworld).
 
 use std::path::{Path, PathBuf};
 
 use rusqlite::{Connection, OptionalExtension, params};
+use serde_json::Value;
 use step_planner::PlanResult;
-use step_sim::dataset::Dataset;
-use step_sim::geometry::canonical_layout;
-use step_sim::render::{RenderOptions, storyboard_png};
-use step_world::State;
+use step_sim::render::{RenderOptions, storyboard_of};
+use step_sim::stacks::{Renderer, ViewBoxes};
 
 use crate::error::EvalError;
 use crate::handover::cut;
+use crate::recorded::{RecordedScenario, Recordings};
 use crate::run::RESULTS_DB;
+
+/// A plan in its scenario's own words: states in the view's JSON, steps as step texts,
+/// parameters as they serialize ([`crate::plan::result_view`]); what the results store.
+pub type PlanView = PlanResult<Value, String, Value>;
+
+/// How a scenario's states are drawn: its renderer and the boxes it places.
+#[derive(Debug, Clone)]
+pub struct Drawing {
+    /// The renderer the scenario selects.
+    pub renderer: Renderer,
+    /// The boxes and arms of its view (empty for the block world's camera).
+    pub boxes: ViewBoxes,
+}
+
+impl Drawing {
+    /// The block world's camera.
+    pub fn blocks() -> Self {
+        Drawing {
+            renderer: Renderer::Blocks,
+            boxes: ViewBoxes::default(),
+        }
+    }
+}
+
+/// `plan` in its scenario's words (see [`PlanView`]).
+pub fn plan_view<S: step_scenario::Scenario>(
+    scn: &S,
+    plan: &step_planner::PlanResultOf<S>,
+) -> Result<PlanView, EvalError> {
+    let storyboard = |e: serde_json::Error| EvalError::Storyboard {
+        message: e.to_string(),
+    };
+    let v = serde_json::to_value(crate::plan::result_view(scn, plan)).map_err(storyboard)?;
+    serde_json::from_value(v).map_err(storyboard)
+}
 
 /// Folder of the report's storyboards, inside the run directory.
 pub const STORYBOARDS_DIR: &str = "storyboards";
@@ -24,11 +64,12 @@ pub const REPORT_STORYBOARDS: usize = 3;
 /// predicted state that cannot exist has no layout to draw; it is left out and named in
 /// the returned notes.
 pub fn storyboard(
-    truth: Option<&State>,
-    plan: &PlanResult,
+    drawing: &Drawing,
+    truth: Option<&Value>,
+    plan: &PlanView,
     opts: &RenderOptions,
 ) -> Result<(Vec<u8>, Vec<String>), EvalError> {
-    storyboard_drawn(truth, plan, opts).map(|(png, skipped, _)| (png, skipped))
+    storyboard_drawn(drawing, truth, plan, opts).map(|(png, skipped, _)| (png, skipped))
 }
 
 /// A storyboard's PNG, the notes on the states left out, and the indices (into
@@ -37,16 +78,21 @@ type Drawn = (Vec<u8>, Vec<String>, Vec<usize>);
 
 /// [`storyboard`], with the indices of the predicted states drawn.
 fn storyboard_drawn(
-    truth: Option<&State>,
-    plan: &PlanResult,
+    drawing: &Drawing,
+    truth: Option<&Value>,
+    plan: &PlanView,
     opts: &RenderOptions,
 ) -> Result<Drawn, EvalError> {
+    let draw = |s: &Value| drawing.renderer.render_rgba(s, &drawing.boxes, opts);
     let mut drawn = Vec::new();
-    let mut states = Vec::new();
+    let mut panels = Vec::new();
     let mut labels = Vec::new();
     let mut skipped = Vec::new();
     if let Some(t) = truth {
-        states.push(*t);
+        let panel = draw(t).map_err(|e| EvalError::Storyboard {
+            message: format!("the ground truth S_k cannot be drawn: {e}"),
+        })?;
+        panels.push(panel);
         labels.push("ground truth S_k".to_string());
     }
     for (i, s) in plan.states.iter().enumerate() {
@@ -61,25 +107,21 @@ fn storyboard_drawn(
             format!("after step {i}{d}")
         };
         // A state that cannot exist, or that no layout realises, cannot be drawn.
-        let drawable = s
-            .validate()
-            .map_err(|e| e.to_string())
-            .and_then(|()| canonical_layout(s).map(|_| ()).map_err(|e| e.to_string()));
-        match drawable {
-            Ok(()) => {
-                states.push(*s);
+        match draw(s) {
+            Ok(panel) => {
+                panels.push(panel);
                 labels.push(label);
                 drawn.push(i);
             }
             Err(e) => skipped.push(format!("{label} is not drawn: {e}")),
         }
     }
-    if states.is_empty() {
+    if panels.is_empty() {
         return Err(EvalError::Storyboard {
             message: "nothing to draw: no ground truth and no drawable predicted state".into(),
         });
     }
-    let png = storyboard_png(&states, &labels, opts).map_err(|e| EvalError::Storyboard {
+    let png = storyboard_of(&panels, &labels, opts).map_err(|e| EvalError::Storyboard {
         message: e.to_string(),
     })?;
     Ok((png, skipped, drawn))
@@ -125,7 +167,7 @@ pub(crate) fn relative_path(from: &Path, to: &Path) -> Option<PathBuf> {
 pub(crate) fn find_dataset(
     run_dir: &Path,
     conn: &Connection,
-) -> Result<Result<Dataset, String>, EvalError> {
+) -> Result<Result<crate::recorded::AnyRecordings, String>, EvalError> {
     let db = run_dir.join(RESULTS_DB);
     let value = |key: &str| -> Result<Option<String>, EvalError> {
         conn.query_row(
@@ -177,7 +219,7 @@ pub(crate) fn find_dataset(
             ));
             continue;
         }
-        match Dataset::load(&dir) {
+        match crate::recorded::open(&dir, None) {
             Ok(ds) => return Ok(Ok(ds)),
             Err(e) => why.push(e.to_string()),
         }
@@ -211,7 +253,7 @@ pub struct ReportStoryboards {
 
 /// Each drawn panel's description for the report, left to right: what it shows, the
 /// step that led to it and its `d_T`.
-fn panel_descriptions(truth: bool, plan: &PlanResult, drawn: &[usize]) -> Vec<String> {
+fn panel_descriptions(truth: bool, plan: &PlanView, drawn: &[usize]) -> Vec<String> {
     let mut out = Vec::new();
     if truth {
         out.push("ground truth S_k (the true state at the hand-over)".to_string());
@@ -242,15 +284,6 @@ fn panel_descriptions(truth: bool, plan: &PlanResult, drawn: &[usize]) -> Vec<St
 pub fn report_storyboards(run_dir: &Path) -> Result<ReportStoryboards, EvalError> {
     let db = run_dir.join(RESULTS_DB);
     let conn = Connection::open(&db).map_err(|e| EvalError::db(&db, e))?;
-    let scenario = crate::report::run_scenario(&conn);
-    if scenario != step_sim::dataset::BLOCKS_SCENARIO {
-        return Ok(ReportStoryboards {
-            boards: Vec::new(),
-            warning: Some(format!(
-                "no storyboards: they are drawn for the block world only, and this run is of scenario `{scenario}`"
-            )),
-        });
-    }
     let ds = match find_dataset(run_dir, &conn)? {
         Ok(ds) => ds,
         Err(warning) => {
@@ -267,12 +300,25 @@ pub fn report_storyboards(run_dir: &Path) -> Result<ReportStoryboards, EvalError
              ORDER BY completion != 50, rollouts DESC, idx LIMIT ?1",
         )
         .map_err(|e| EvalError::db(&db, e))?;
-    let rows: Vec<(String, String, u32, String, String)> = stmt
+    let rows: Vec<StoredUnit> = stmt
         .query_map(params![REPORT_STORYBOARDS as i64], |r| {
             Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?))
         })
         .and_then(|rows| rows.collect())
         .map_err(|e| EvalError::db(&db, e))?;
+    crate::with_recordings!(ds, ds => draw_units(run_dir, &ds, rows))
+}
+
+/// A stored unit the report may draw: id, instance, completion, label, plan JSON.
+type StoredUnit = (String, String, u32, String, String);
+
+/// The report's storyboards of `rows` against the truth of `ds`.
+fn draw_units<S: RecordedScenario>(
+    run_dir: &Path,
+    ds: &Recordings<S>,
+    rows: Vec<StoredUnit>,
+) -> Result<ReportStoryboards, EvalError> {
+    let drawing = ds.scenario.drawing()?;
     let staged = step_sim::outdir::Staged::begin(&run_dir.join(STORYBOARDS_DIR), |_| Ok(()))?;
     let opts = RenderOptions {
         width: 320,
@@ -283,11 +329,14 @@ pub fn report_storyboards(run_dir: &Path) -> Result<ReportStoryboards, EvalError
         let Some(inst) = ds.get(&instance) else {
             continue;
         };
-        let Ok(plan) = serde_json::from_str::<PlanResult>(&plan) else {
+        let Ok(plan) = serde_json::from_str::<PlanView>(&plan) else {
             continue;
         };
-        let truth = inst.state(cut(inst.len(), completion)).copied();
-        let Ok((png, skipped, drawn)) = storyboard_drawn(truth.as_ref(), &plan, &opts) else {
+        let truth = inst
+            .state(cut(inst.len(), completion))
+            .map(|s| crate::plan::state_view(ds.scenario.as_ref(), s));
+        let Ok((png, skipped, drawn)) = storyboard_drawn(&drawing, truth.as_ref(), &plan, &opts)
+        else {
             continue;
         };
         let file = format!("{i}.png");
@@ -318,13 +367,17 @@ pub fn report_storyboards(run_dir: &Path) -> Result<ReportStoryboards, EvalError
 mod tests {
     use super::*;
     use step_world::task::flat_start;
-    use step_world::{BlockId, Orientation};
+    use step_world::{BlockId, Orientation, State};
 
-    fn plan(states: Vec<State>) -> PlanResult {
+    fn plan(states: Vec<State>) -> PlanView {
+        let states: Vec<Value> = states
+            .iter()
+            .map(|s| serde_json::to_value(s).unwrap())
+            .collect();
         PlanResult {
             method: "step".into(),
             task: None,
-            state: states.first().copied(),
+            state: states.first().cloned(),
             steps: Vec::new(),
             states,
             params: Vec::new(),
@@ -348,13 +401,15 @@ mod tests {
             width: 80,
             height: 60,
         };
-        let (png, skipped) = storyboard(Some(&good), &plan(vec![good, bad]), &opts).unwrap();
+        let d = Drawing::blocks();
+        let truth = serde_json::to_value(good).unwrap();
+        let (png, skipped) = storyboard(&d, Some(&truth), &plan(vec![good, bad]), &opts).unwrap();
         assert_eq!(&png[1..4], b"PNG");
         assert_eq!(skipped.len(), 1);
         assert!(
             skipped[0].starts_with("after step 1 is not drawn"),
             "{skipped:?}"
         );
-        assert!(storyboard(None, &plan(vec![bad]), &opts).is_err());
+        assert!(storyboard(&d, None, &plan(vec![bad]), &opts).is_err());
     }
 }

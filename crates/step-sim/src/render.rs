@@ -1012,8 +1012,31 @@ pub fn storyboard_png(
         });
     }
     check_size(opts)?;
+    let mut panels = Vec::with_capacity(states.len());
+    for state in states {
+        let layout = canonical_layout(state)?;
+        panels.push(render_rgba(&layout, state.arms, opts)?);
+    }
+    storyboard_of(&panels, labels, opts)
+}
+
+/// Panels side by side, each `opts`-sized (as a renderer drew it) with its caption
+/// underneath, as [`storyboard_png`] lays them out: the storyboard of any scenario's
+/// renderer.
+pub fn storyboard_of(
+    panels: &[Pixmap],
+    labels: &[String],
+    opts: &RenderOptions,
+) -> Result<Vec<u8>, RenderError> {
+    if panels.len() != labels.len() {
+        return Err(RenderError::LabelCount {
+            states: panels.len(),
+            labels: labels.len(),
+        });
+    }
+    check_size(opts)?;
     let caption_h = (opts.height / 8).max(28);
-    let n = u32::try_from(states.len().max(1)).unwrap_or(1);
+    let n = u32::try_from(panels.len().max(1)).unwrap_or(1);
     let pitch = opts.width.saturating_add(STORYBOARD_GAP);
     let (w, h) = (
         pitch.saturating_mul(n).saturating_sub(STORYBOARD_GAP),
@@ -1040,9 +1063,7 @@ pub fn storyboard_png(
         }
     }
     let ink = Color::from_rgba8(INK[0], INK[1], INK[2], INK[3]);
-    for (k, (state, label)) in states.iter().zip(labels).enumerate() {
-        let layout = canonical_layout(state)?;
-        let panel = render_rgba(&layout, state.arms, opts)?;
+    for (k, (panel, label)) in panels.iter().zip(labels).enumerate() {
         let x0 = pitch as f32 * k as f32;
         board.draw_pixmap(
             x0 as i32,

@@ -48,7 +48,6 @@ use tiny_skia::{Color, Paint, PathBuilder, Pixmap, Rect, Stroke, Transform};
 
 use crate::render::{
     RenderError, RenderOptions, check_size, encode_png, fill_text, font, layout_text, paint,
-    render_state_png,
 };
 
 /// The names [`Renderer::from_manifest`] knows.
@@ -201,6 +200,16 @@ impl Renderer {
         boxes: &ViewBoxes,
         opts: &RenderOptions,
     ) -> Result<Vec<u8>, StacksError> {
+        Ok(encode_png(&self.render_rgba(state, boxes, opts)?)?)
+    }
+
+    /// [`Self::render_png`]'s pixels (a storyboard's panel).
+    pub fn render_rgba(
+        &self,
+        state: &Value,
+        boxes: &ViewBoxes,
+        opts: &RenderOptions,
+    ) -> Result<Pixmap, StacksError> {
         match self {
             Renderer::Blocks => {
                 let s = step_world::State::from_json(&state.to_string()).map_err(|e| {
@@ -213,11 +222,12 @@ impl Renderer {
                     field: "-".into(),
                     message: e.to_string(),
                 })?;
-                Ok(render_state_png(&s, opts)?)
+                let layout = crate::geometry::canonical_layout(&s).map_err(RenderError::from)?;
+                Ok(crate::render::render_rgba(&layout, s.arms, opts)?)
             }
             Renderer::Stacks(spec) => {
                 let scene = scene_of(state, spec, boxes)?;
-                Ok(render_stacks_png(&scene, opts)?)
+                Ok(render_stacks_rgba(&scene, opts)?)
             }
         }
     }
