@@ -222,13 +222,10 @@ fn run_in<S: RecordedScenario>(args: &PlanArgs, method: Method, scn: &Arc<S>) ->
     let wall = started.elapsed();
     let summary = recorder.summary(&step_config.prices);
     if let Some(path) = &args.storyboard {
-        let truth = truth
-            .as_ref()
-            .map(|t| step_eval::plan::state_view(scn.as_ref(), &t.state));
         let (png, skipped) = step_eval::storyboard::storyboard(
-            &scn.drawing()?,
-            truth.as_ref(),
-            &step_eval::storyboard::plan_view(scn.as_ref(), &result)?,
+            scn.as_ref(),
+            truth.as_ref().map(|t| &t.state),
+            &result,
             &step_sim::render::RenderOptions::default(),
         )?;
         for note in skipped {

@@ -350,8 +350,8 @@ pub trait RecordedScenario: Scenario + Sized {
     /// Read the dataset in `dir` as one of `scn` (its `dataset.json` must name `scn`).
     fn read_dataset(scn: &Arc<Self>, dir: &Path) -> Result<Recordings<Self>, EvalError>;
 
-    /// How its states are drawn (the storyboards'): the renderer it selects.
-    fn drawing(&self) -> Result<crate::storyboard::Drawing, EvalError>;
+    /// How its states are drawn (the storyboards' panels): by the renderer it selects.
+    fn drawer(&self) -> Result<crate::storyboard::Drawer<'_, Self>, EvalError>;
 }
 
 /// `dir`'s `dataset.json` names `scn` (a file that cannot be read names none: the
@@ -377,8 +377,13 @@ impl RecordedScenario for Blocks {
         })
     }
 
-    fn drawing(&self) -> Result<crate::storyboard::Drawing, EvalError> {
-        Ok(crate::storyboard::Drawing::blocks())
+    /// The block world's camera, with the arms' modes the state carries.
+    fn drawer(&self) -> Result<crate::storyboard::Drawer<'_, Self>, EvalError> {
+        Ok(Box::new(|s: &step_world::State, opts| {
+            s.validate().map_err(|e| e.to_string())?;
+            let layout = step_sim::geometry::canonical_layout(s).map_err(|e| e.to_string())?;
+            step_sim::render::render_rgba(&layout, s.arms, opts).map_err(|e| e.to_string())
+        }))
     }
 }
 
@@ -389,7 +394,8 @@ impl RecordedScenario for PddlWorld {
         Ok(Recordings::from_pddl(ds, Arc::clone(scn)))
     }
 
-    fn drawing(&self) -> Result<crate::storyboard::Drawing, EvalError> {
+    /// The manifest's renderer, from the state's view JSON.
+    fn drawer(&self) -> Result<crate::storyboard::Drawer<'_, Self>, EvalError> {
         let scn = self.scenario();
         let bad = |e: step_sim::stacks::StacksError| EvalError::Scenario {
             scenario: scn.manifest().name.clone(),
@@ -397,6 +403,10 @@ impl RecordedScenario for PddlWorld {
         };
         let renderer = step_sim::dataset::pddl::renderer(scn).map_err(bad)?;
         let boxes = step_sim::dataset::pddl::boxes(scn, &renderer).map_err(bad)?;
-        Ok(crate::storyboard::Drawing { renderer, boxes })
+        Ok(Box::new(move |s: &step_pddl::ViewState, opts| {
+            renderer
+                .render_rgba(&scn.view.to_json(s, false), &boxes, opts)
+                .map_err(|e| e.to_string())
+        }))
     }
 }

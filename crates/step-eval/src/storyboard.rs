@@ -1,18 +1,17 @@
 //! Storyboards: the ground-truth hand-over state beside the states a method predicted,
 //! as one PNG, for `step plan --storyboard` and the HTML report, in any scenario.
 //!
-//! A storyboard reads a plan in its scenario's own words ([`PlanView`]: states in the
-//! view's JSON, steps as texts, as `results.jsonl` stores it) and draws each state with
-//! the scenario's renderer ([`Drawing`]: the block world's camera, or the manifest's,
-//! `stacks` for Blocksworld).
+//! Each state is drawn by the scenario's renderer ([`RecordedScenario::drawer`]: the block
+//! world's camera, with its arms' modes; or the manifest's, `stacks` for Blocksworld). The
+//! report reads stored plans back in the scenario's types ([`stored_plan`]).
 
 use std::path::{Path, PathBuf};
 
 use rusqlite::{Connection, OptionalExtension, params};
 use serde_json::Value;
-use step_planner::PlanResult;
+use step_planner::{PlanResult, PlanResultOf};
+use step_scenario::Scenario;
 use step_sim::render::{RenderOptions, storyboard_of};
-use step_sim::stacks::{Renderer, ViewBoxes};
 
 use crate::error::EvalError;
 use crate::handover::cut;
@@ -23,35 +22,39 @@ use crate::run::RESULTS_DB;
 /// parameters as they serialize ([`crate::plan::result_view`]); what the results store.
 pub type PlanView = PlanResult<Value, String, Value>;
 
-/// How a scenario's states are drawn: its renderer and the boxes it places.
-#[derive(Debug, Clone)]
-pub struct Drawing {
-    /// The renderer the scenario selects.
-    pub renderer: Renderer,
-    /// The boxes and arms of its view (empty for the block world's camera).
-    pub boxes: ViewBoxes,
-}
+/// Draws one state of a scenario as a storyboard panel (the error says why it cannot).
+pub type Drawer<'a, S> =
+    Box<dyn Fn(&<S as Scenario>::State, &RenderOptions) -> Result<tiny_skia::Pixmap, String> + 'a>;
 
-impl Drawing {
-    /// The block world's camera.
-    pub fn blocks() -> Self {
-        Drawing {
-            renderer: Renderer::Blocks,
-            boxes: ViewBoxes::default(),
-        }
+/// A plan as the results store it, read back in the scenario's types: as it serializes
+/// (the block world's), or from its own words ([`PlanView`]: a PDDL scenario's states
+/// read through its view, its steps through its step texts). `None` if it reads as
+/// neither.
+pub fn stored_plan<S: Scenario>(scn: &S, text: &str) -> Option<PlanResultOf<S>> {
+    if let Ok(plan) = serde_json::from_str::<PlanResultOf<S>>(text) {
+        return Some(plan);
     }
-}
-
-/// `plan` in its scenario's words (see [`PlanView`]).
-pub fn plan_view<S: step_scenario::Scenario>(
-    scn: &S,
-    plan: &step_planner::PlanResultOf<S>,
-) -> Result<PlanView, EvalError> {
-    let storyboard = |e: serde_json::Error| EvalError::Storyboard {
-        message: e.to_string(),
-    };
-    let v = serde_json::to_value(crate::plan::result_view(scn, plan)).map_err(storyboard)?;
-    serde_json::from_value(v).map_err(storyboard)
+    let v: PlanView = serde_json::from_str(text).ok()?;
+    let state = |j: &Value| scn.read_state_json(&j.to_string(), &[]).ok();
+    let steps: Vec<S::Step> = v
+        .steps
+        .iter()
+        .map(|t| scn.parse_step(t).ok())
+        .collect::<Option<_>>()?;
+    Some(PlanResult {
+        method: v.method,
+        task: v.task,
+        state: v.state.as_ref().and_then(state),
+        params: vec![None; steps.len()],
+        steps,
+        states: v.states.iter().map(state).collect::<Option<_>>()?,
+        flags: v.flags,
+        d_t: v.d_t,
+        rollouts: Vec::new(),
+        failures: v.failures,
+        options: v.options,
+        label: v.label,
+    })
 }
 
 /// Folder of the report's storyboards, inside the run directory.
@@ -63,13 +66,13 @@ pub const REPORT_STORYBOARDS: usize = 3;
 /// A storyboard PNG: `truth` (if known) and then every predicted state of `plan`. A
 /// predicted state that cannot exist has no layout to draw; it is left out and named in
 /// the returned notes.
-pub fn storyboard(
-    drawing: &Drawing,
-    truth: Option<&Value>,
-    plan: &PlanView,
+pub fn storyboard<S: RecordedScenario>(
+    scn: &S,
+    truth: Option<&S::State>,
+    plan: &PlanResultOf<S>,
     opts: &RenderOptions,
 ) -> Result<(Vec<u8>, Vec<String>), EvalError> {
-    storyboard_drawn(drawing, truth, plan, opts).map(|(png, skipped, _)| (png, skipped))
+    storyboard_drawn::<S>(&scn.drawer()?, truth, plan, opts).map(|(png, skipped, _)| (png, skipped))
 }
 
 /// A storyboard's PNG, the notes on the states left out, and the indices (into
@@ -77,13 +80,13 @@ pub fn storyboard(
 type Drawn = (Vec<u8>, Vec<String>, Vec<usize>);
 
 /// [`storyboard`], with the indices of the predicted states drawn.
-fn storyboard_drawn(
-    drawing: &Drawing,
-    truth: Option<&Value>,
-    plan: &PlanView,
+fn storyboard_drawn<S: Scenario>(
+    draw: &Drawer<'_, S>,
+    truth: Option<&S::State>,
+    plan: &PlanResultOf<S>,
     opts: &RenderOptions,
 ) -> Result<Drawn, EvalError> {
-    let draw = |s: &Value| drawing.renderer.render_rgba(s, &drawing.boxes, opts);
+    let draw = |s: &S::State| draw(s, opts);
     let mut drawn = Vec::new();
     let mut panels = Vec::new();
     let mut labels = Vec::new();
@@ -253,7 +256,12 @@ pub struct ReportStoryboards {
 
 /// Each drawn panel's description for the report, left to right: what it shows, the
 /// step that led to it and its `d_T`.
-fn panel_descriptions(truth: bool, plan: &PlanView, drawn: &[usize]) -> Vec<String> {
+fn panel_descriptions<S: Scenario>(
+    scn: &S,
+    truth: bool,
+    plan: &PlanResultOf<S>,
+    drawn: &[usize],
+) -> Vec<String> {
     let mut out = Vec::new();
     if truth {
         out.push("ground truth S_k (the true state at the hand-over)".to_string());
@@ -270,7 +278,7 @@ fn panel_descriptions(truth: bool, plan: &PlanView, drawn: &[usize]) -> Vec<Stri
                 let action = plan
                     .steps
                     .get(step)
-                    .map_or_else(|| "(no step recorded)".to_string(), ToString::to_string);
+                    .map_or_else(|| "(no step recorded)".to_string(), |s| scn.step_text(s));
                 format!("after step {i}, {action}{d}")
             }
         });
@@ -318,7 +326,8 @@ fn draw_units<S: RecordedScenario>(
     ds: &Recordings<S>,
     rows: Vec<StoredUnit>,
 ) -> Result<ReportStoryboards, EvalError> {
-    let drawing = ds.scenario.drawing()?;
+    let scn = ds.scenario.as_ref();
+    let draw = scn.drawer()?;
     let staged = step_sim::outdir::Staged::begin(&run_dir.join(STORYBOARDS_DIR), |_| Ok(()))?;
     let opts = RenderOptions {
         width: 320,
@@ -329,14 +338,11 @@ fn draw_units<S: RecordedScenario>(
         let Some(inst) = ds.get(&instance) else {
             continue;
         };
-        let Ok(plan) = serde_json::from_str::<PlanView>(&plan) else {
+        let Some(plan) = stored_plan(scn, &plan) else {
             continue;
         };
-        let truth = inst
-            .state(cut(inst.len(), completion))
-            .map(|s| crate::plan::state_view(ds.scenario.as_ref(), s));
-        let Ok((png, skipped, drawn)) = storyboard_drawn(&drawing, truth.as_ref(), &plan, &opts)
-        else {
+        let truth = inst.state(cut(inst.len(), completion));
+        let Ok((png, skipped, drawn)) = storyboard_drawn::<S>(&draw, truth, &plan, &opts) else {
             continue;
         };
         let file = format!("{i}.png");
@@ -353,7 +359,7 @@ fn draw_units<S: RecordedScenario>(
         boards.push(ReportStoryboard {
             image: format!("{STORYBOARDS_DIR}/{file}"),
             title,
-            panels: panel_descriptions(truth.is_some(), &plan, &drawn),
+            panels: panel_descriptions(scn, truth.is_some(), &plan, &drawn),
         });
     }
     staged.commit()?;
@@ -369,15 +375,11 @@ mod tests {
     use step_world::task::flat_start;
     use step_world::{BlockId, Orientation, State};
 
-    fn plan(states: Vec<State>) -> PlanView {
-        let states: Vec<Value> = states
-            .iter()
-            .map(|s| serde_json::to_value(s).unwrap())
-            .collect();
+    fn plan(states: Vec<State>) -> PlanResult {
         PlanResult {
             method: "step".into(),
             task: None,
-            state: states.first().cloned(),
+            state: states.first().copied(),
             steps: Vec::new(),
             states,
             params: Vec::new(),
@@ -401,15 +403,14 @@ mod tests {
             width: 80,
             height: 60,
         };
-        let d = Drawing::blocks();
-        let truth = serde_json::to_value(good).unwrap();
-        let (png, skipped) = storyboard(&d, Some(&truth), &plan(vec![good, bad]), &opts).unwrap();
+        let b = step_scenario::Blocks::without_tasks();
+        let (png, skipped) = storyboard(&b, Some(&good), &plan(vec![good, bad]), &opts).unwrap();
         assert_eq!(&png[1..4], b"PNG");
         assert_eq!(skipped.len(), 1);
         assert!(
             skipped[0].starts_with("after step 1 is not drawn"),
             "{skipped:?}"
         );
-        assert!(storyboard(&d, None, &plan(vec![bad]), &opts).is_err());
+        assert!(storyboard(&b, None, &plan(vec![bad]), &opts).is_err());
     }
 }
