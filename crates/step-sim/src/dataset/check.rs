@@ -90,11 +90,37 @@ pub fn check(dir: &Path) -> Result<CheckReport, DatasetError> {
 
 /// [`check()`] against a task set of your own.
 pub fn check_with_tasks(dir: &Path, tasks: &TaskSet) -> Result<CheckReport, DatasetError> {
+    check_lines(
+        dir,
+        |text: &str| parse_meta(text, tasks),
+        |raw: &str, line: usize| {
+            parse_instance(raw, line, tasks).map_err(|e| match e {
+                DatasetError::Field { field, message, .. } => {
+                    (field, format!("{INSTANCES_FILE}:{line}: {message}"))
+                }
+                other => ("-".to_string(), other.to_string()),
+            })
+        },
+        |i: &Instance| LineSummary::of(i),
+        |inst, image_size| check_instance(dir, inst, tasks, image_size),
+    )
+}
+
+/// The check of every scenario's dataset: `dataset.json` read by `meta`, each line of
+/// `instances.jsonl` by `parse` (an unreadable one is a problem naming its instance, field
+/// and step: `(field, message)`), the counts cross-checked with `dataset.json` through
+/// `summary`, and every readable instance checked by `check_one` in parallel (its steps,
+/// images and problems).
+pub(crate) fn check_lines<I: Sync>(
+    dir: &Path,
+    meta: impl FnOnce(&str) -> Result<DatasetMeta, DatasetError>,
+    parse: impl Fn(&str, usize) -> Result<I, (String, String)>,
+    summary: impl for<'a> Fn(&'a I) -> LineSummary<'a>,
+    check_one: impl Fn(&I, Option<ImageSize>) -> (usize, usize, Vec<Problem>) + Sync,
+) -> Result<CheckReport, DatasetError> {
     dataset_dir(dir)?;
     let mut report = CheckReport::default();
-    let meta = match read_text(dir, META_FILE, step_io::Kind::DatasetMeta)
-        .and_then(|t| parse_meta(&t, tasks))
-    {
+    let meta = match read_text(dir, META_FILE, step_io::Kind::DatasetMeta).and_then(|t| meta(&t)) {
         Ok(m) => Some(m),
         Err(e) => {
             report
@@ -116,30 +142,24 @@ pub fn check_with_tasks(dir: &Path, tasks: &TaskSet) -> Result<CheckReport, Data
     let mut unreadable = 0;
     for (line, raw) in lines(&text) {
         report.instances += 1;
-        match parse_instance(raw, line, tasks) {
+        match parse(raw, line) {
             Ok(i) => instances.push(i),
-            Err(e) => {
+            Err((field, message)) => {
                 unreadable += 1;
                 let label = line_id(raw).unwrap_or_else(|| format!("{INSTANCES_FILE}:{line}"));
-                let (field, message) = match e {
-                    DatasetError::Field { field, message, .. } => {
-                        (field, format!("{INSTANCES_FILE}:{line}: {message}"))
-                    }
-                    other => ("-".to_string(), other.to_string()),
-                };
                 let step = step_of_field(&field);
                 report.problems.push(problem(&label, step, field, message));
             }
         }
     }
     if let Some(meta) = &meta {
-        let lines: Vec<LineSummary<'_>> = instances.iter().map(LineSummary::of).collect();
+        let lines: Vec<LineSummary<'_>> = instances.iter().map(&summary).collect();
         check_meta(meta, &lines, unreadable, &mut report);
     }
     let image_size = meta.as_ref().and_then(|m| m.image_size);
     let per_instance: Vec<(usize, usize, Vec<Problem>)> = instances
         .par_iter()
-        .map(|inst| check_instance(dir, inst, tasks, image_size))
+        .map(|inst| check_one(inst, image_size))
         .collect();
     for (steps, images, problems) in per_instance {
         report.steps += steps;

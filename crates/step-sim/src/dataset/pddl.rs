@@ -39,8 +39,8 @@ use step_pddl::{
     ActionId, PddlScenario, PddlTask, Starts, State, StateView, Step, ViewState, tokens,
 };
 
-use super::check::{LineSummary, check_meta, check_png, problem, step_of_field};
-use super::format::{dataset_dir, line_id, lines, parse_meta_of, read_text};
+use super::check::{LineSummary, check_lines, check_png, problem};
+use super::format::{dataset_dir, lines, parse_meta_of, read_text};
 use super::generate::{
     DatasetSummary, GenerateConfig, Generated, MAX_ATTEMPTS, instance_id, instance_seed,
     progress_bar, write_dataset,
@@ -860,71 +860,22 @@ fn check_instance(
 /// engine, every last state against its task's goal, every image decoded, the counts. An
 /// `Err` only when the directory cannot be read at all.
 pub fn check(dir: &Path, scn: &PddlScenario) -> Result<CheckReport, DatasetError> {
-    dataset_dir(dir)?;
-    let mut report = CheckReport::default();
-    let meta = match read_text(dir, META_FILE, step_io::Kind::DatasetMeta)
-        .and_then(|t| read_meta(scn, &t))
-    {
-        Ok(m) => Some(m),
-        Err(e) => {
-            report
-                .problems
-                .push(problem(META_FILE, None, "-", e.to_string()));
-            None
-        }
-    };
-    let text = match read_text(dir, INSTANCES_FILE, step_io::Kind::DatasetLines) {
-        Ok(t) => t,
-        Err(e) => {
-            report
-                .problems
-                .push(problem(INSTANCES_FILE, None, "-", e.to_string()));
-            return Ok(report);
-        }
-    };
-    let mut instances = Vec::new();
-    let mut unreadable = 0;
-    for (line, raw) in lines(&text) {
-        report.instances += 1;
-        match parse_fields(scn, raw, line) {
-            Ok(i) => instances.push(i),
-            Err((field, message)) => {
-                unreadable += 1;
-                let label = line_id(raw).unwrap_or_else(|| format!("{INSTANCES_FILE}:{line}"));
-                let step = step_of_field(&field);
-                report.problems.push(problem(
-                    &label,
-                    step,
-                    field,
-                    format!("{INSTANCES_FILE}:{line}: {message}"),
-                ));
-            }
-        }
-    }
-    if let Some(meta) = &meta {
-        let lines: Vec<LineSummary<'_>> = instances
-            .iter()
-            .map(|i| LineSummary {
-                id: &i.id,
-                operator: &i.operator,
-                task: &i.task,
-                steps: i.actions.len(),
-                images: i.images.len(),
-            })
-            .collect();
-        check_meta(meta, &lines, unreadable, &mut report);
-    }
-    let image_size = meta.as_ref().and_then(|m| m.image_size);
-    let per_instance: Vec<(usize, usize, Vec<Problem>)> = instances
-        .par_iter()
-        .map(|inst| check_instance(scn, dir, inst, image_size))
-        .collect();
-    for (steps, images, problems) in per_instance {
-        report.steps += steps;
-        report.images += images;
-        report.problems.extend(problems);
-    }
-    Ok(report)
+    check_lines(
+        dir,
+        |text: &str| read_meta(scn, text),
+        |raw: &str, line: usize| {
+            parse_fields(scn, raw, line)
+                .map_err(|(field, message)| (field, format!("{INSTANCES_FILE}:{line}: {message}")))
+        },
+        |i| LineSummary {
+            id: &i.id,
+            operator: &i.operator,
+            task: &i.task,
+            steps: i.actions.len(),
+            images: i.images.len(),
+        },
+        |inst, image_size| check_instance(scn, dir, inst, image_size),
+    )
 }
 
 #[cfg(test)]
