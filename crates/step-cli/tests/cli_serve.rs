@@ -5,27 +5,16 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
+mod common;
+
+use std::io::Read;
 use std::path::Path;
-use std::process::{Child, Command, Output, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
+use common::{Server, http, step, text};
+
 use serde_json::{Value, json};
-
-fn step(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_step"))
-        .args(args)
-        .env_remove("OPENAI_API_KEY")
-        .env_remove("OPENAI_BASE_URL")
-        .env_remove("STEP_SERVE_TOKEN")
-        .output()
-        .unwrap()
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
 
 fn dataset(dir: &Path) {
     let out = step(&[
@@ -41,89 +30,11 @@ fn dataset(dir: &Path) {
     assert!(out.status.success(), "{}", text(&out.stderr));
 }
 
-/// A running `step serve`; killed when dropped.
-struct Server {
-    child: Child,
-    addr: String,
-}
-
-impl Server {
-    fn start(ds: &Path, extra: &[&str]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_step"))
-            .args([
-                "serve",
-                "--model",
-                "sim",
-                "--addr",
-                "127.0.0.1:0",
-                "--scenes",
-            ])
-            .arg(ds)
-            .args(extra)
-            .env_remove("OPENAI_API_KEY")
-            .env_remove("OPENAI_BASE_URL")
-            .env_remove("STEP_SERVE_TOKEN")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let addr = line
-            .split("http://")
-            .nth(1)
-            .and_then(|r| r.split_whitespace().next())
-            .unwrap_or_else(|| panic!("no address in {line:?}"))
-            .to_string();
-        Server { child, addr }
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-struct Answer {
-    status: u16,
-    head: String,
-    body: String,
-}
-
-impl Answer {
-    fn json(&self) -> Value {
-        serde_json::from_str(&self.body).unwrap_or_else(|e| panic!("{e}: {}", self.body))
-    }
-}
-
-/// One HTTP/1.1 request on its own connection.
-fn http(addr: &str, method: &str, path: &str, body: Option<&Value>) -> std::io::Result<Answer> {
-    let mut s = TcpStream::connect(addr)?;
-    s.set_read_timeout(Some(Duration::from_secs(120)))?;
-    let payload = body.map(Value::to_string).unwrap_or_default();
-    write!(
-        s,
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{payload}",
-        payload.len()
-    )?;
-    let mut raw = Vec::new();
-    s.read_to_end(&mut raw)?;
-    let raw = String::from_utf8_lossy(&raw).into_owned();
-    let (head, body) = raw.split_once("\r\n\r\n").unwrap_or((&raw, ""));
-    let status = head
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .unwrap_or(0);
-    Ok(Answer {
-        status,
-        head: head.to_string(),
-        body: body.to_string(),
-    })
+/// `step serve --model sim --scenes DS EXTRA`.
+fn serve(ds: &Path, extra: &[&str]) -> Server {
+    let mut args = vec!["--model", "sim", "--scenes", ds.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    Server::start(&args)
 }
 
 fn timeless(mut v: Value) -> Value {
@@ -145,7 +56,7 @@ fn the_service_answers_exactly_what_step_plan_json_prints() {
     let ds = tmp.path().join("ds");
     dataset(&ds);
     let d = ds.to_str().unwrap();
-    let server = Server::start(&ds, &[]);
+    let server = serve(&ds, &[]);
 
     // A dataset hand-over, named by instance.
     let cli = step(&[
@@ -260,7 +171,7 @@ fn the_readme_python_example_streams_a_plan() {
     let dir = tempfile::tempdir().unwrap();
     let ds = dir.path().join("ds");
     dataset(&ds);
-    let server = Server::start(&ds, &[]);
+    let server = serve(&ds, &[]);
     let readme =
         std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../README.md"))
             .unwrap();
@@ -305,7 +216,7 @@ fn sigterm_lets_the_plan_in_flight_finish_and_refuses_new_ones() {
     let ds = tmp.path().join("ds");
     dataset(&ds);
     // Behind the latency model a plan takes seconds: long enough to be caught in flight.
-    let mut server = Server::start(&ds, &["--sim-latency", "0.5", "--grace", "60"]);
+    let mut server = serve(&ds, &["--sim-latency", "0.5", "--grace", "60"]);
     let addr = server.addr.clone();
     let in_flight = std::thread::spawn(move || {
         http(
