@@ -485,30 +485,7 @@ async fn the_openapi_document_carries_blocksworlds_state_and_is_valid() {
         .map(|(m, p)| (m.to_string(), p.to_string()))
         .collect();
     assert_eq!(documented, listed);
-    let path = dir.path().join("openapi.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&doc).unwrap()).unwrap();
-    let probe = std::process::Command::new("python3")
-        .args(["-c", "import openapi_spec_validator"])
-        .status();
-    if !matches!(probe, Ok(s) if s.success()) {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "CI must install openapi-spec-validator (.ci/run)"
-        );
-        eprintln!("SKIPPED: openapi-spec-validator is not installed here");
-        return;
-    }
-    let out = std::process::Command::new("python3")
-        .args(["-m", "openapi_spec_validator"])
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "openapi-spec-validator: {}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::assert_valid_openapi(&doc, dir.path());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -55,34 +55,5 @@ async fn the_document_lists_exactly_the_routes_the_router_answers() {
 #[tokio::test]
 async fn the_document_is_valid_openapi_3_1() {
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("openapi.json");
-    std::fs::write(
-        &path,
-        serde_json::to_string_pretty(&step_serve::openapi::document()).unwrap(),
-    )
-    .unwrap();
-    let probe = std::process::Command::new("python3")
-        .args(["-c", "import openapi_spec_validator"])
-        .status();
-    if !matches!(probe, Ok(s) if s.success()) {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "CI must install openapi-spec-validator (.ci/run)"
-        );
-        eprintln!(
-            "SKIPPED: openapi-spec-validator is not installed here (pip install openapi-spec-validator); .ci/run installs it"
-        );
-        return;
-    }
-    let out = std::process::Command::new("python3")
-        .args(["-m", "openapi_spec_validator"])
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "openapi-spec-validator: {}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::assert_valid_openapi(&step_serve::openapi::document(), dir.path());
 }

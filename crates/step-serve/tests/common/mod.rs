@@ -129,3 +129,34 @@ pub fn timeless(mut v: Value) -> Value {
     }
     v
 }
+
+/// Checks `doc` with the openapi-spec-validator (written to `dir/openapi.json`). Skipped,
+/// saying so, where it is not installed; never on CI, which installs it (.ci/run).
+pub fn assert_valid_openapi(doc: &Value, dir: &Path) {
+    let path = dir.join("openapi.json");
+    std::fs::write(&path, serde_json::to_string_pretty(doc).unwrap()).unwrap();
+    let probe = std::process::Command::new("python3")
+        .args(["-c", "import openapi_spec_validator"])
+        .status();
+    if !matches!(probe, Ok(s) if s.success()) {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI must install openapi-spec-validator (.ci/run)"
+        );
+        eprintln!(
+            "SKIPPED: openapi-spec-validator is not installed here (pip install openapi-spec-validator); .ci/run installs it"
+        );
+        return;
+    }
+    let out = std::process::Command::new("python3")
+        .args(["-m", "openapi_spec_validator"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "openapi-spec-validator: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
